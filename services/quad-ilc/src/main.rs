@@ -1,0 +1,31 @@
+//! `quad-ilc`: the user-facing command line of the project.
+
+mod cmd_maneuver;
+mod cmd_simulate;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// Frequency-domain iterative learning for periodic quadrocopter maneuvers.
+#[derive(Debug, Parser)]
+#[command(name = "quad-ilc", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Design the minimum-time figure-eight of Section V-A and print its figures.
+    Maneuver(cmd_maneuver::Args),
+    /// Run the learning experiment in one process (the deterministic reference).
+    Simulate(cmd_simulate::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Maneuver(args) => cmd_maneuver::run(args),
+        Command::Simulate(args) => cmd_simulate::run(args),
+    }
+}

@@ -1,0 +1,81 @@
+//! Removal of the shared memory left behind by processes that died without
+//! running `Drop` (kill -9, crash, power-off of a test runner).
+//!
+//! iceoryx2 tracks every node with a monitoring token (a file lock held by the
+//! owning process). When the process dies the lock is released, the node is
+//! reported as `NodeState::Dead`, and its ports, connections and services can
+//! be removed by anyone with `DeadNodeView::blocking_remove_stale_resources`.
+
+use crate::error::{Result, TransportError};
+use iceoryx2::config::Config;
+use iceoryx2::node::{NodeCleanupFailure, NodeDetails, NodeView};
+use iceoryx2::prelude::*;
+use std::time::Duration;
+
+/// How long to wait for another process that is cleaning up the same dead node.
+const CLEANUP_WAIT: Duration = Duration::from_secs(1);
+
+/// What [`cleanup_stale`] found.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CleanupReport {
+    /// Dead nodes whose resources were removed.
+    pub removed: usize,
+    /// Dead nodes whose resources could not be removed (see the log).
+    pub failed: usize,
+    /// Nodes of this prefix that are still alive (another launch with the same
+    /// prefix, or processes that have not exited yet).
+    pub alive: usize,
+}
+
+/// Removes the stale resources of every dead node of the launch `prefix`
+/// (nodes named `"{prefix}/…"` by [`Transport::new`](crate::Transport::new));
+/// an empty prefix means every dead node on the machine.
+///
+/// For the launcher, before and after a run. Processes do not need it: each
+/// `Transport::new` already removes all dead nodes.
+pub fn cleanup_stale(prefix: &str) -> Result<CleanupReport> {
+    let node_prefix = format!("{prefix}/");
+    let belongs = |details: &Option<NodeDetails>| match details {
+        _ if prefix.is_empty() => true,
+        Some(details) => details.name().as_str().starts_with(&node_prefix),
+        None => false,
+    };
+    let mut report = CleanupReport::default();
+    Node::<ipc::Service>::list(Config::global_config(), |state| {
+        match state {
+            NodeState::Alive(view) => {
+                if belongs(view.details()) {
+                    report.alive += 1;
+                }
+            }
+            NodeState::Dead(view) => {
+                if belongs(view.details()) {
+                    let id = *view.id();
+                    match view.blocking_remove_stale_resources(CLEANUP_WAIT) {
+                        Ok(()) | Err(NodeCleanupFailure::ResourcesAlreadyCleanedUp) => {
+                            report.removed += 1;
+                        }
+                        Err(e) => {
+                            report.failed += 1;
+                            tracing::warn!(node = ?id, error = ?e, "cannot remove stale resources");
+                        }
+                    }
+                }
+            }
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| TransportError::Cleanup {
+        detail: format!("cannot list the iceoryx2 nodes: {e:?}"),
+    })?;
+    if report.removed > 0 || report.failed > 0 {
+        tracing::info!(
+            prefix,
+            removed = report.removed,
+            failed = report.failed,
+            "removed stale resources of dead iceoryx2 nodes"
+        );
+    }
+    Ok(report)
+}

@@ -1,0 +1,384 @@
+//! The per-process node and the topic settings.
+
+use crate::error::{Result, TransportError};
+use crate::port::{self, Message, Publisher, Subscriber};
+use crate::signal;
+use crate::waiter::Reactor;
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::EventOpenOrCreateError;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use std::time::Duration;
+
+/// Suffix of the event service paired with each topic.
+const EVENT_SUFFIX: &str = ".event";
+
+/// What a publisher does when a subscriber's buffer is full.
+///
+/// This is a property of the service: every process opening a topic must use
+/// the same variant (the `timeout` of [`Overflow::Block`] is local and may
+/// differ), otherwise opening fails with
+/// [`TransportError::IncompatibleSettings`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Overflow {
+    /// Never lose a sample silently: the publisher waits for the subscriber to
+    /// consume, for at most `timeout`, then [`Publisher::send`] fails with
+    /// [`TransportError::Backpressure`] (the sample is not delivered to that
+    /// subscriber). What lockstep runs need.
+    Block {
+        /// Longest time one `send` waits for a full subscriber, typically
+        /// 0.1–2 s (a dead subscriber keeps its full buffer until cleaned up).
+        timeout: Duration,
+    },
+    /// The oldest unread sample is overwritten: latest-value semantics for
+    /// real-time streams where a late sample is worthless.
+    Overwrite,
+}
+
+impl Overflow {
+    /// Blocking with a 1 s backpressure timeout.
+    pub const BLOCK: Overflow = Overflow::Block {
+        timeout: Duration::from_secs(1),
+    };
+}
+
+/// Settings of one topic.
+///
+/// Both ends open the topic with open-or-create semantics, so whichever
+/// process starts first creates it with its settings and later ones must be
+/// compatible: the same [`Overflow`] variant and at most the existing buffer
+/// size, history and port counts. Use one constant per topic in all processes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TopicOptions {
+    /// Samples a subscriber can queue before [`Overflow`] applies, ≥ 1
+    /// (typically 4–64).
+    pub buffer_size: usize,
+    /// Most recent samples kept for subscribers that connect late, ≤
+    /// `buffer_size`. They are handed over at the publisher's next `send`.
+    pub history_size: usize,
+    /// Publishers the topic supports at most.
+    pub max_publishers: usize,
+    /// Subscribers the topic supports at most.
+    pub max_subscribers: usize,
+    /// Processes (nodes) that may open the topic at most.
+    pub max_nodes: usize,
+    /// Behaviour when a subscriber's buffer is full.
+    pub overflow: Overflow,
+}
+
+impl Default for TopicOptions {
+    /// No silent loss ([`Overflow::BLOCK`]), a buffer of 16, no history,
+    /// 2 publishers, 8 subscribers, 16 nodes.
+    fn default() -> Self {
+        Self {
+            buffer_size: 16,
+            history_size: 0,
+            max_publishers: 2,
+            max_subscribers: 8,
+            max_nodes: 16,
+            overflow: Overflow::BLOCK,
+        }
+    }
+}
+
+impl TopicOptions {
+    /// Latest-value stream: [`Overflow::Overwrite`] with a buffer of 1 and the
+    /// last sample kept for late subscribers.
+    pub fn latest() -> Self {
+        Self {
+            buffer_size: 1,
+            history_size: 1,
+            overflow: Overflow::Overwrite,
+            ..Self::default()
+        }
+    }
+
+    /// The same options with another buffer size.
+    pub fn with_buffer_size(self, buffer_size: usize) -> Self {
+        Self {
+            buffer_size,
+            ..self
+        }
+    }
+
+    /// The same options with another history size.
+    pub fn with_history_size(self, history_size: usize) -> Self {
+        Self {
+            history_size,
+            ..self
+        }
+    }
+
+    /// The same options with another overflow behaviour.
+    pub fn with_overflow(self, overflow: Overflow) -> Self {
+        Self { overflow, ..self }
+    }
+}
+
+/// The iceoryx2 node of one process, and the factory of its ports.
+///
+/// Creating it removes the stale resources of dead nodes (processes killed
+/// without cleanup) and installs the SIGINT/SIGTERM handlers. Dropping it
+/// (after its ports) releases everything this process created.
+pub struct Transport {
+    node: Node<ipc::Service>,
+    prefix: String,
+    process_name: String,
+}
+
+impl std::fmt::Debug for Transport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Transport")
+            .field("prefix", &self.prefix)
+            .field("process_name", &self.process_name)
+            .field("node_id", self.node.id())
+            .finish()
+    }
+}
+
+impl Transport {
+    /// Creates the node `"{prefix}/{process_name}"`.
+    ///
+    /// `prefix` namespaces every service of this launch (e.g. `"quad-ilc"`,
+    /// or a unique one per test); `process_name` identifies the process in
+    /// `iox2 node list` and in [`cleanup_stale`](crate::cleanup_stale).
+    pub fn new(process_name: &str, prefix: &str) -> Result<Self> {
+        check_name(prefix)?;
+        check_name(process_name)?;
+        let full_name = format!("{prefix}/{process_name}");
+        let node_name = NodeName::new(&full_name).map_err(|_| TransportError::InvalidName {
+            name: full_name.clone(),
+            reason: "not a valid iceoryx2 node name (too long?)",
+        })?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(|e| TransportError::Node {
+                name: full_name.clone(),
+                detail: format!("{e:?}"),
+            })?;
+        // Installs iceoryx2's SIGINT/SIGTERM handlers now rather than at the
+        // first wait, so a signal arriving during start-up is not fatal.
+        signal::shutdown_requested();
+        let cleanup = node.try_cleanup_dead_nodes();
+        if cleanup.cleanups > 0 || cleanup.failed_cleanups > 0 {
+            tracing::info!(
+                node = %full_name,
+                removed = cleanup.cleanups,
+                failed = cleanup.failed_cleanups,
+                "removed stale resources of dead iceoryx2 nodes"
+            );
+        }
+        tracing::debug!(node = %full_name, "iceoryx2 node created");
+        Ok(Self {
+            node,
+            prefix: prefix.to_owned(),
+            process_name: process_name.to_owned(),
+        })
+    }
+
+    /// The prefix of all service names of this transport.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// The process name given to [`Transport::new`].
+    pub fn process_name(&self) -> &str {
+        &self.process_name
+    }
+
+    /// The full iceoryx2 service name of `topic`: `"{prefix}/{topic}"`.
+    pub fn service_name(&self, topic: &str) -> String {
+        format!("{}/{}", self.prefix, topic)
+    }
+
+    /// The underlying iceoryx2 node, for what this crate does not wrap.
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    /// Opens (or creates) `topic` and a publisher on it.
+    pub fn publisher<T: Message>(&self, topic: &str, opts: TopicOptions) -> Result<Publisher<T>> {
+        let (service, event) = self.open_topic::<T>(topic, &opts)?;
+        port::new_publisher(topic, service, &event, opts.overflow)
+    }
+
+    /// Opens (or creates) `topic` and a subscriber on it.
+    pub fn subscriber<T: Message>(
+        &self,
+        topic: &str,
+        opts: TopicOptions,
+    ) -> Result<Subscriber<T>> {
+        let (service, event) = self.open_topic::<T>(topic, &opts)?;
+        port::new_subscriber(topic, service, &event, &opts)
+    }
+
+    /// A fresh wait set, to build [`Waiter`](crate::Waiter)s on.
+    pub fn reactor(&self) -> Result<Reactor> {
+        Reactor::new()
+    }
+
+    fn open_topic<T: Message>(
+        &self,
+        topic: &str,
+        opts: &TopicOptions,
+    ) -> Result<(
+        publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        event::PortFactory<ipc::Service>,
+    )> {
+        check_name(topic)?;
+        check_options(topic, opts)?;
+        let data_name = self.service_name(topic);
+        let event_name = format!("{data_name}{EVENT_SUFFIX}");
+        let service = self
+            .node
+            .service_builder(&to_service_name(&data_name)?)
+            .publish_subscribe::<T>()
+            .subscriber_max_buffer_size(opts.buffer_size)
+            .history_size(opts.history_size)
+            .max_publishers(opts.max_publishers)
+            .max_subscribers(opts.max_subscribers)
+            .max_nodes(opts.max_nodes)
+            .enable_safe_overflow(matches!(opts.overflow, Overflow::Overwrite))
+            .open_or_create()
+            .map_err(|e| pubsub_error::<T>(topic, e))?;
+        let event = self
+            .node
+            .service_builder(&to_service_name(&event_name)?)
+            .event()
+            .max_notifiers(opts.max_publishers)
+            .max_listeners(opts.max_subscribers)
+            .max_nodes(opts.max_nodes)
+            .notifier_created_event(port::EVENT_PUBLISHER_JOINED)
+            .notifier_dropped_event(port::EVENT_PUBLISHER_LEFT)
+            .notifier_dead_event(port::EVENT_PUBLISHER_DIED)
+            .open_or_create()
+            .map_err(|e| event_error(topic, e))?;
+        Ok((service, event))
+    }
+}
+
+/// Refuses names that would make confusing or invalid service names.
+fn check_name(name: &str) -> Result<()> {
+    let reason = if name.is_empty() {
+        "must not be empty"
+    } else if name.starts_with('/') || name.ends_with('/') {
+        "must not start or end with '/'"
+    } else if !name.bytes().all(|b| b.is_ascii_graphic()) {
+        "must be printable ASCII without spaces"
+    } else {
+        return Ok(());
+    };
+    Err(TransportError::InvalidName {
+        name: name.to_owned(),
+        reason,
+    })
+}
+
+fn check_options(topic: &str, opts: &TopicOptions) -> Result<()> {
+    let problem = if opts.buffer_size == 0 {
+        "buffer_size must be at least 1"
+    } else if opts.max_publishers == 0 || opts.max_subscribers == 0 || opts.max_nodes == 0 {
+        "max_publishers, max_subscribers and max_nodes must be at least 1"
+    } else if opts.history_size > opts.buffer_size {
+        "history_size must not exceed buffer_size"
+    } else {
+        return Ok(());
+    };
+    Err(TransportError::IncompatibleSettings {
+        topic: topic.to_owned(),
+        detail: problem.to_owned(),
+    })
+}
+
+fn to_service_name(name: &str) -> Result<ServiceName> {
+    ServiceName::new(name).map_err(|_| TransportError::InvalidName {
+        name: name.to_owned(),
+        reason: "not a valid iceoryx2 service name (too long?)",
+    })
+}
+
+fn pubsub_error<T: Message>(topic: &str, e: PublishSubscribeOpenOrCreateError) -> TransportError {
+    use PublishSubscribeOpenError as E;
+    let open = match e {
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(open) => open,
+        other => {
+            return TransportError::Service {
+                topic: topic.to_owned(),
+                detail: format!("{other:?}"),
+            }
+        }
+    };
+    let settings = |detail: &str| TransportError::IncompatibleSettings {
+        topic: topic.to_owned(),
+        detail: detail.to_owned(),
+    };
+    match open {
+        E::IncompatibleTypes => TransportError::IncompatibleTypes {
+            topic: topic.to_owned(),
+            type_name: std::any::type_name::<T>(),
+            size: std::mem::size_of::<T>(),
+        },
+        E::IncompatibleOverflowBehavior => {
+            settings("the service was created with the other Overflow variant")
+        }
+        E::DoesNotSupportRequestedMinBufferSize => {
+            settings("the service was created with a smaller buffer_size")
+        }
+        E::DoesNotSupportRequestedMinHistorySize => {
+            settings("the service was created with a smaller history_size")
+        }
+        E::DoesNotSupportRequestedAmountOfPublishers => {
+            settings("the service was created with fewer max_publishers")
+        }
+        E::DoesNotSupportRequestedAmountOfSubscribers => {
+            settings("the service was created with fewer max_subscribers")
+        }
+        E::DoesNotSupportRequestedAmountOfNodes => {
+            settings("the service was created with fewer max_nodes")
+        }
+        E::DoesNotSupportRequestedMinSubscriberBorrowedSamples => {
+            settings("the service allows fewer borrowed samples per subscriber")
+        }
+        E::IncompatibleMessagingPattern | E::IncompatibleAttributes => {
+            settings(&format!("{open:?}"))
+        }
+        other => TransportError::Service {
+            topic: topic.to_owned(),
+            detail: format!("{other:?}"),
+        },
+    }
+}
+
+fn event_error(topic: &str, e: EventOpenOrCreateError) -> TransportError {
+    TransportError::Service {
+        topic: format!("{topic}{EVENT_SUFFIX}"),
+        detail: format!("{e:?}"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_checked() {
+        assert!(check_name("quad-ilc").is_ok());
+        assert!(check_name("test/run-1").is_ok());
+        assert!(check_name("").is_err());
+        assert!(check_name("/abs").is_err());
+        assert!(check_name("with space").is_err());
+    }
+
+    #[test]
+    fn options_are_checked() {
+        assert!(check_options("t", &TopicOptions::default()).is_ok());
+        assert!(check_options("t", &TopicOptions::latest()).is_ok());
+        let bad = TopicOptions::default().with_buffer_size(2).with_history_size(3);
+        let err = check_options("t", &bad).unwrap_err();
+        assert!(err.to_string().contains("topic 't'"));
+    }
+}

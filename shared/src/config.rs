@@ -1,0 +1,319 @@
+//! Typed configuration of an experiment, read from TOML files in `launch/`.
+//!
+//! Every key has a default, so a file may be partial; unknown keys are rejected.
+//! [`Config::validate`] checks every value against its accepted range and names
+//! the offending key in a one-line [`ConfigError`].
+
+use crate::control::ControllerConfig;
+use crate::dynamics::{PlantConfig, PlantModel};
+use crate::learning::{Level, LearningConfig, Schedule};
+use crate::maneuver::FigureEightParams;
+use crate::mocap::MocapConfig;
+use crate::observer::ObserverConfig;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// A configuration problem, with the key it concerns.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ConfigError {
+    /// The file is not valid TOML or does not match the schema (unknown key, wrong type).
+    #[error("{origin}: {message}")]
+    Parse {
+        /// File name (or "config").
+        origin: String,
+        /// One-line description including the line and the key.
+        message: String,
+    },
+    /// A value lies outside its accepted range.
+    #[error("{key} = {value} is out of range (accepted: {range})")]
+    OutOfRange {
+        /// Dotted key, e.g. `plant.rate_hz`.
+        key: String,
+        /// The value given.
+        value: String,
+        /// The accepted range.
+        range: String,
+    },
+    /// A value is inconsistent with another.
+    #[error("{key} {reason}")]
+    Invalid {
+        /// Dotted key.
+        key: String,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// Checks `lo ≤ value ≤ hi` (and finiteness) for the key `key`.
+pub fn check_range(key: &str, value: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && value >= lo && value <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::OutOfRange {
+            key: key.into(),
+            value: value.to_string(),
+            range: format!("{lo}..={hi}"),
+        })
+    }
+}
+
+/// How the learner's speed factor evolves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ScheduleKind {
+    /// One speed `lambda` for `iterations` updates (paper Fig. 3–4; `direct` at λ = 1).
+    Fixed,
+    /// From `lambda_start` to `lambda_end` in steps of `lambda_step`, `iterations_per_step`
+    /// updates each, corrections transferred by (29) (paper Fig. 5).
+    Ramp,
+}
+
+/// `[experiment]`: the learning schedule and the loop rate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExperimentConfig {
+    /// Schedule kind.
+    pub schedule: ScheduleKind,
+    /// λ of a fixed schedule. Typical 0.5–1.
+    pub lambda: f64,
+    /// Updates of a fixed schedule (the summary then holds iterations 0..=iterations).
+    pub iterations: u32,
+    /// First λ of a ramp.
+    pub lambda_start: f64,
+    /// Last λ of a ramp.
+    pub lambda_end: f64,
+    /// λ increment of a ramp.
+    pub lambda_step: f64,
+    /// Updates per λ of a ramp.
+    pub iterations_per_step: u32,
+    /// Periods flown before the first measurement, ≥ 1.
+    pub initial_settle_periods: u32,
+    /// Rate of the control loop (one tick), Hz. Typical 100–1000.
+    pub control_rate_hz: f64,
+}
+
+impl Default for ExperimentConfig {
+    fn default() -> Self {
+        Self {
+            schedule: ScheduleKind::Fixed,
+            lambda: 0.7,
+            iterations: 22,
+            lambda_start: 0.7,
+            lambda_end: 1.0,
+            lambda_step: 0.05,
+            iterations_per_step: 8,
+            initial_settle_periods: 1,
+            control_rate_hz: 200.0,
+        }
+    }
+}
+
+impl ExperimentConfig {
+    /// The learner's schedule.
+    pub fn schedule(&self) -> Schedule {
+        let levels = match self.schedule {
+            ScheduleKind::Fixed => vec![Level {
+                lambda: self.lambda,
+                updates: self.iterations,
+            }],
+            ScheduleKind::Ramp => {
+                let n = ((self.lambda_end - self.lambda_start) / self.lambda_step + 1e-9).floor() as u32;
+                (0..=n)
+                    .map(|i| Level {
+                        // Multiply, don't accumulate, so λ = 1.0 comes out exact.
+                        lambda: if i == n && ((self.lambda_start + n as f64 * self.lambda_step) - self.lambda_end).abs() < 1e-9 {
+                            self.lambda_end
+                        } else {
+                            self.lambda_start + i as f64 * self.lambda_step
+                        },
+                        updates: self.iterations_per_step,
+                    })
+                    .collect()
+            }
+        };
+        Schedule {
+            levels,
+            initial_settle_periods: self.initial_settle_periods,
+        }
+    }
+
+    /// Checks every field against its accepted range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check_range("experiment.lambda", self.lambda, 0.05, 1.5)?;
+        check_range("experiment.iterations", self.iterations as f64, 0.0, 10_000.0)?;
+        check_range("experiment.lambda_start", self.lambda_start, 0.05, 1.5)?;
+        check_range("experiment.lambda_end", self.lambda_end, 0.05, 1.5)?;
+        check_range("experiment.lambda_step", self.lambda_step, 0.001, 1.0)?;
+        check_range("experiment.iterations_per_step", self.iterations_per_step as f64, 1.0, 10_000.0)?;
+        check_range("experiment.initial_settle_periods", self.initial_settle_periods as f64, 1.0, 100.0)?;
+        check_range("experiment.control_rate_hz", self.control_rate_hz, 10.0, 10_000.0)?;
+        if self.schedule == ScheduleKind::Ramp && self.lambda_end < self.lambda_start {
+            return Err(ConfigError::Invalid {
+                key: "experiment.lambda_end".into(),
+                reason: format!("must not be below experiment.lambda_start = {}", self.lambda_start),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// How the pipeline's clock runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ClockMode {
+    /// Simulated time advanced by the vehicle process as fast as the pipeline goes; deterministic.
+    Lockstep,
+    /// Paced by the wall clock.
+    RealTime,
+}
+
+/// `[launch]`: how `quad-ilc launch` composes the processes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LaunchConfig {
+    /// Clock of the run.
+    pub clock: ClockMode,
+    /// Which process plays the vehicle: `"plant-sim"` or a hardware bridge such as `"mavlink-bridge"`.
+    pub vehicle: String,
+    /// Source of `mocap-feed`: `"sim"` (from the simulated vehicle) or a hardware source.
+    pub mocap_source: String,
+    /// iceoryx2 service-name prefix; empty: a unique one per run.
+    pub prefix: String,
+    /// Stop after this much experiment time even if the schedule is not done, s; 0: no limit.
+    pub max_duration_s: f64,
+    /// Staleness watchdog of every stage, s: a missing input for this long is reported.
+    pub stale_timeout_s: f64,
+}
+
+impl Default for LaunchConfig {
+    fn default() -> Self {
+        Self {
+            clock: ClockMode::Lockstep,
+            vehicle: "plant-sim".into(),
+            mocap_source: "sim".into(),
+            prefix: String::new(),
+            max_duration_s: 0.0,
+            stale_timeout_s: 0.1,
+        }
+    }
+}
+
+/// The whole configuration of an experiment.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Schedule and loop rate.
+    pub experiment: ExperimentConfig,
+    /// The figure-eight (Section V-A).
+    pub maneuver: FigureEightParams,
+    /// The learner.
+    pub learning: LearningConfig,
+    /// The simulated vehicle.
+    pub plant: PlantConfig,
+    /// The simulated motion capture.
+    pub mocap: MocapConfig,
+    /// The observer.
+    pub observer: ObserverConfig,
+    /// The feedback controller.
+    pub controller: ControllerConfig,
+    /// Process composition.
+    pub launch: LaunchConfig,
+}
+
+impl Config {
+    /// Parses TOML text; `origin` names the source in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| {
+            let line = e
+                .span()
+                .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
+            let message = e.message().lines().next().unwrap_or("invalid").to_string();
+            ConfigError::Parse {
+                origin: match line {
+                    Some(l) => format!("{origin}:{l}"),
+                    None => origin.to_string(),
+                },
+                message,
+            }
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks every section.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.experiment.validate()?;
+        self.learning.validate()?;
+        self.plant.validate()?;
+        self.mocap.validate()?;
+        self.observer.validate()?;
+        self.controller.validate()?;
+        check_range("launch.max_duration_s", self.launch.max_duration_s, 0.0, 1e7)?;
+        check_range("launch.stale_timeout_s", self.launch.stale_timeout_s, 0.001, 60.0)?;
+        let ratio = self.plant.rate_hz / self.experiment.control_rate_hz;
+        if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
+            return Err(ConfigError::Invalid {
+                key: "plant.rate_hz".into(),
+                reason: format!(
+                    "must be an integer multiple of experiment.control_rate_hz = {} (got {})",
+                    self.experiment.control_rate_hz, self.plant.rate_hz
+                ),
+            });
+        }
+        let ratio = self.experiment.control_rate_hz / self.mocap.rate_hz;
+        if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
+            return Err(ConfigError::Invalid {
+                key: "mocap.rate_hz".into(),
+                reason: format!(
+                    "must divide experiment.control_rate_hz = {} (got {})",
+                    self.experiment.control_rate_hz, self.mocap.rate_hz
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// The measurement chain actually simulated: ideal for the nominal plant, so
+    /// that (23)–(24) can be checked exactly.
+    pub fn effective_mocap(&self) -> MocapConfig {
+        match self.plant.model {
+            PlantModel::Nominal => self.mocap.ideal(),
+            PlantModel::Full => self.mocap.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_is_the_default() {
+        assert_eq!(Config::from_toml("", "t").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn unknown_key_is_rejected_with_its_name_and_line() {
+        let e = Config::from_toml("[plant]\nseed = 3\nwobble = 1\n", "x.toml").unwrap_err();
+        let s = e.to_string();
+        assert!(s.contains("wobble") && s.starts_with("x.toml:"), "{s}");
+        assert!(!s.contains('\n'));
+    }
+
+    #[test]
+    fn out_of_range_names_key_and_range() {
+        let e = Config::from_toml("[learning]\nharmonics = 40\n", "x").unwrap_err();
+        assert!(e.to_string().contains("learning.harmonics"), "{e}");
+        let e = Config::from_toml("[plant]\nrate_hz = 1500\n", "x").unwrap_err();
+        assert!(e.to_string().contains("plant.rate_hz"), "{e}");
+    }
+
+    #[test]
+    fn ramp_schedule_has_seven_levels_ending_exactly_at_one() {
+        let cfg = Config::from_toml("[experiment]\nschedule = \"ramp\"\n", "x").unwrap();
+        let s = cfg.experiment.schedule();
+        assert_eq!(s.levels.len(), 7);
+        assert_eq!(s.levels[6].lambda, 1.0);
+        assert!((s.levels[1].lambda - 0.75).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,551 @@
+//! The vehicle: rigid-body dynamics (1)–(2) with input saturation (3)–(4), and
+//! the effects that make a real vehicle differ from the controller's model.
+//!
+//! Two models share one interface ([`Plant`]):
+//! - [`PlantModel::Full`]: eq. (1)–(2) driven by collective mass-normalised thrust
+//!   and body rates, plus first-order actuator lags, linear rotor drag in the body
+//!   frame, a thrust-gain miscalibration, command latency and Ornstein–Uhlenbeck
+//!   wind gusts. Each effect can be switched off (set it to zero / one).
+//! - [`PlantModel::Nominal`]: exactly the linear closed loop (10) from the set
+//!   point to the position, so that (23)–(24) can be verified.
+//!
+//! Integration is classical fourth-order Runge–Kutta at a fixed step
+//! ([`PlantConfig::rate_hz`], 1 kHz by default); commands are held between
+//! control ticks (zero-order hold, the nominal model's set point first-order hold).
+
+use crate::config::{check_range, ConfigError};
+use crate::math::{Quat, Vec3, GRAVITY};
+use crate::msg::{self, Command, Header, VehicleState};
+use crate::rng::Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+
+/// Which vehicle model the plant integrates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlantModel {
+    /// Rigid body with lags, drag, miscalibration, latency and gusts.
+    Full,
+    /// Exactly the nominal closed loop (10); ignores thrust and rates.
+    Nominal,
+}
+
+/// Parameters of the simulated vehicle.
+///
+/// The vehicle's own limits sit above the bounds the maneuver is designed with
+/// (1.8 g, 500 °/s in the paper), as a real vehicle's do: the design leaves the
+/// feedback loop some authority.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantConfig {
+    /// Vehicle model.
+    pub model: PlantModel,
+    /// Seed of the gust process (and, offset, of every other noise source).
+    pub seed: u64,
+    /// Integration rate, Hz; an integer multiple of the control rate. Typical 1000–4000.
+    pub rate_hz: f64,
+    /// Maximum mass-normalised thrust of the vehicle, m/s². Default 20 (design: 17.65).
+    pub thrust_max_mps2: f64,
+    /// Minimum mass-normalised thrust of the vehicle, m/s². Typical 0.5–2.
+    pub thrust_min_mps2: f64,
+    /// Body-rate limit of the vehicle (gyro range), °/s. Default 600 (design: 500).
+    pub rate_max_dps: f64,
+    /// Time constant of the thrust response, s; 0 disables. Typical 0.01–0.03.
+    pub thrust_lag_s: f64,
+    /// Time constant of the body-rate response, s; 0 disables. Typical 0.01–0.03.
+    pub rate_lag_s: f64,
+    /// Linear rotor drag along the body x and y axes, mass-normalised, 1/s. Typical 0.3–0.5.
+    pub drag_horizontal_per_s: f64,
+    /// Linear drag along the body z axis, mass-normalised, 1/s. Typical 0–0.2.
+    pub drag_vertical_per_s: f64,
+    /// Actual thrust ÷ commanded thrust (miscalibration). Typical 0.95–1.05; 1 disables.
+    pub thrust_gain: f64,
+    /// Delay from command to actuation, s; rounded to the integration step. Typical 0–0.01.
+    pub command_latency_s: f64,
+    /// Standard deviation of the horizontal wind gusts, m/s; 0 disables. Typical 0–0.5.
+    pub gust_std_mps: f64,
+    /// Standard deviation of the vertical wind gusts, m/s.
+    pub gust_vertical_std_mps: f64,
+    /// Correlation time of the gusts (Ornstein–Uhlenbeck), s. Typical 0.5–3.
+    pub gust_time_constant_s: f64,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        Self {
+            model: PlantModel::Full,
+            seed: 1,
+            rate_hz: 1000.0,
+            thrust_max_mps2: 20.0,
+            thrust_min_mps2: 0.5,
+            rate_max_dps: 600.0,
+            thrust_lag_s: 0.015,
+            rate_lag_s: 0.015,
+            drag_horizontal_per_s: 0.4,
+            drag_vertical_per_s: 0.1,
+            thrust_gain: 0.97,
+            command_latency_s: 0.002,
+            gust_std_mps: 0.15,
+            gust_vertical_std_mps: 0.05,
+            gust_time_constant_s: 1.0,
+        }
+    }
+}
+
+impl PlantConfig {
+    /// Checks every field against its accepted range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check_range("plant.rate_hz", self.rate_hz, 100.0, 100_000.0)?;
+        check_range("plant.thrust_max_mps2", self.thrust_max_mps2, GRAVITY, 200.0)?;
+        check_range("plant.thrust_min_mps2", self.thrust_min_mps2, 0.0, GRAVITY)?;
+        check_range("plant.rate_max_dps", self.rate_max_dps, 1.0, 10_000.0)?;
+        check_range("plant.thrust_lag_s", self.thrust_lag_s, 0.0, 1.0)?;
+        check_range("plant.rate_lag_s", self.rate_lag_s, 0.0, 1.0)?;
+        check_range("plant.drag_horizontal_per_s", self.drag_horizontal_per_s, 0.0, 10.0)?;
+        check_range("plant.drag_vertical_per_s", self.drag_vertical_per_s, 0.0, 10.0)?;
+        check_range("plant.thrust_gain", self.thrust_gain, 0.5, 2.0)?;
+        check_range("plant.command_latency_s", self.command_latency_s, 0.0, 0.5)?;
+        check_range("plant.gust_std_mps", self.gust_std_mps, 0.0, 20.0)?;
+        check_range("plant.gust_vertical_std_mps", self.gust_vertical_std_mps, 0.0, 20.0)?;
+        check_range("plant.gust_time_constant_s", self.gust_time_constant_s, 0.01, 1000.0)?;
+        Ok(())
+    }
+}
+
+/// Per-axis parameters (τ_i, ζ_i) of the nominal closed loop (10), also used
+/// by the learner's transfer function (18).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AxisDynamics {
+    /// Time constant τ_i, s.
+    pub tau: f64,
+    /// Damping ratio ζ_i.
+    pub zeta: f64,
+}
+
+/// Continuous state of the full model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct RigidState {
+    p: Vec3,
+    v: Vec3,
+    /// Quaternion components `[w, x, y, z]` (normalised after each step).
+    q: nalgebra::Vector4<f64>,
+    thrust: f64,
+    rates: Vec3,
+}
+
+impl RigidState {
+    fn axpy(&self, h: f64, d: &RigidState) -> RigidState {
+        RigidState {
+            p: self.p + d.p * h,
+            v: self.v + d.v * h,
+            q: self.q + d.q * h,
+            thrust: self.thrust + d.thrust * h,
+            rates: self.rates + d.rates * h,
+        }
+    }
+}
+
+/// Actuator inputs held over one integration step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct HeldCommand {
+    /// Time from which the command acts (after latency), s.
+    active_from: f64,
+    thrust: f64,
+    rates: Vec3,
+    setpoint: Vec3,
+    setpoint_velocity: Vec3,
+    /// Time at which `setpoint` was valid.
+    setpoint_time: f64,
+}
+
+/// The simulated vehicle.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    cfg: PlantConfig,
+    axes: [AxisDynamics; 3],
+    state: RigidState,
+    wind: Vec3,
+    rng: Rng,
+    time: f64,
+    pending: VecDeque<HeldCommand>,
+    active: HeldCommand,
+    seq: u64,
+}
+
+impl Plant {
+    /// A vehicle at `position` with `velocity`, level, at hover thrust, at time 0.
+    /// `axes` are the nominal closed-loop parameters (only used by the nominal model).
+    pub fn new(cfg: PlantConfig, axes: [AxisDynamics; 3], position: Vec3, velocity: Vec3) -> Self {
+        let hover = GRAVITY / cfg.thrust_gain;
+        let active = HeldCommand {
+            active_from: 0.0,
+            thrust: hover,
+            rates: Vec3::zeros(),
+            setpoint: position,
+            setpoint_velocity: velocity,
+            setpoint_time: 0.0,
+        };
+        Self {
+            rng: Rng::new(cfg.seed, 1),
+            cfg,
+            axes,
+            state: RigidState {
+                p: position,
+                v: velocity,
+                q: nalgebra::Vector4::new(1.0, 0.0, 0.0, 0.0),
+                thrust: hover,
+                rates: Vec3::zeros(),
+            },
+            wind: Vec3::zeros(),
+            time: 0.0,
+            pending: VecDeque::new(),
+            active,
+            seq: 0,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &PlantConfig {
+        &self.cfg
+    }
+
+    /// Current simulated time, s.
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// Current true position, m.
+    pub fn position(&self) -> Vec3 {
+        self.state.p
+    }
+
+    /// Current true attitude.
+    pub fn attitude(&self) -> Quat {
+        msg::quat([self.state.q[0], self.state.q[1], self.state.q[2], self.state.q[3]])
+    }
+
+    /// The true state as a sample for tick `tick` at experiment time `time_s`.
+    pub fn state_sample(&mut self, tick: u64, time_s: f64) -> VehicleState {
+        let s = &self.state;
+        let sample = VehicleState {
+            header: Header::new(self.seq, tick, time_s, f64::NAN),
+            position: msg::arr3(&s.p),
+            velocity: msg::arr3(&s.v),
+            attitude: [s.q[0], s.q[1], s.q[2], s.q[3]],
+            body_rates: msg::arr3(&s.rates),
+            thrust_mps2: s.thrust,
+            failsafe: 0,
+            reserved: 0,
+        };
+        self.seq += 1;
+        sample
+    }
+
+    /// Accepts a command issued at the current time; it acts after the command latency.
+    pub fn apply(&mut self, cmd: &Command) {
+        let max_rate = self.cfg.rate_max_dps.to_radians();
+        let rates = msg::vec3(cmd.body_rates).map(|w| w.clamp(-max_rate, max_rate));
+        let held = HeldCommand {
+            active_from: self.time + self.latency_steps() as f64 * self.step(),
+            thrust: cmd
+                .thrust_mps2
+                .clamp(self.cfg.thrust_min_mps2, self.cfg.thrust_max_mps2),
+            rates,
+            setpoint: msg::vec3(cmd.setpoint_position),
+            setpoint_velocity: msg::vec3(cmd.setpoint_velocity),
+            setpoint_time: self.time,
+        };
+        self.pending.push_back(held);
+    }
+
+    fn step(&self) -> f64 {
+        1.0 / self.cfg.rate_hz
+    }
+
+    fn latency_steps(&self) -> u64 {
+        if self.cfg.model == PlantModel::Nominal {
+            // The nominal model is exactly (10): no latency.
+            return 0;
+        }
+        (self.cfg.command_latency_s * self.cfg.rate_hz).round() as u64
+    }
+
+    /// Integrates over `duration` s (a whole number of integration steps).
+    pub fn advance(&mut self, duration: f64) {
+        let h = self.step();
+        let steps = (duration / h).round() as u64;
+        let t0 = self.time;
+        for n in 0..steps {
+            let t = t0 + n as f64 * h;
+            // Half a step of slack: command times and step times are both multiples of h.
+            while self
+                .pending
+                .front()
+                .is_some_and(|c| c.active_from <= t + 0.5 * h)
+            {
+                self.active = self.pending.pop_front().expect("front checked");
+            }
+            self.integrate(t, h);
+        }
+        self.time = t0 + steps as f64 * h;
+    }
+
+    fn integrate(&mut self, t: f64, h: f64) {
+        match self.cfg.model {
+            PlantModel::Full => {
+                self.update_wind(h);
+                let s = self.state;
+                let k1 = self.derivative(&s);
+                let k2 = self.derivative(&s.axpy(0.5 * h, &k1));
+                let k3 = self.derivative(&s.axpy(0.5 * h, &k2));
+                let k4 = self.derivative(&s.axpy(h, &k3));
+                let mut next = s;
+                next.p += (k1.p + 2.0 * k2.p + 2.0 * k3.p + k4.p) * (h / 6.0);
+                next.v += (k1.v + 2.0 * k2.v + 2.0 * k3.v + k4.v) * (h / 6.0);
+                next.q += (k1.q + 2.0 * k2.q + 2.0 * k3.q + k4.q) * (h / 6.0);
+                next.thrust += (k1.thrust + 2.0 * k2.thrust + 2.0 * k3.thrust + k4.thrust) * (h / 6.0);
+                next.rates += (k1.rates + 2.0 * k2.rates + 2.0 * k3.rates + k4.rates) * (h / 6.0);
+                next.q /= next.q.norm();
+                self.state = next;
+                self.settle_unlagged();
+            }
+            PlantModel::Nominal => self.integrate_nominal(t, h),
+        }
+    }
+
+    /// Without a lag the actual input is the command itself.
+    fn settle_unlagged(&mut self) {
+        if self.cfg.thrust_lag_s == 0.0 {
+            self.state.thrust = self.active.thrust;
+        }
+        if self.cfg.rate_lag_s == 0.0 {
+            self.state.rates = self.active.rates;
+        }
+    }
+
+    /// Actual thrust and rates in state `s`: the lag states, or the command when unlagged.
+    fn actual_inputs(&self, s: &RigidState) -> (f64, Vec3) {
+        let thrust = if self.cfg.thrust_lag_s > 0.0 { s.thrust } else { self.active.thrust };
+        let rates = if self.cfg.rate_lag_s > 0.0 { s.rates } else { self.active.rates };
+        (thrust, rates)
+    }
+
+    fn update_wind(&mut self, h: f64) {
+        if self.cfg.gust_std_mps == 0.0 && self.cfg.gust_vertical_std_mps == 0.0 {
+            return;
+        }
+        let a = (-h / self.cfg.gust_time_constant_s).exp();
+        let b = (1.0 - a * a).sqrt();
+        let std = [
+            self.cfg.gust_std_mps,
+            self.cfg.gust_std_mps,
+            self.cfg.gust_vertical_std_mps,
+        ];
+        for (i, s) in std.iter().enumerate() {
+            self.wind[i] = a * self.wind[i] + b * s * self.rng.normal();
+        }
+    }
+
+    /// Eq. (1)–(2) with drag and miscalibration; thrust and rates follow the
+    /// command through first-order lags.
+    fn derivative(&self, s: &RigidState) -> RigidState {
+        let (thrust, w) = self.actual_inputs(s);
+        let q = nalgebra::Quaternion::new(s.q[0], s.q[1], s.q[2], s.q[3]);
+        let r = nalgebra::UnitQuaternion::new_unchecked(q).to_rotation_matrix();
+        let r = r.matrix();
+        let thrust_dir = r.column(2).into_owned();
+        let drag = Vec3::new(
+            self.cfg.drag_horizontal_per_s,
+            self.cfg.drag_horizontal_per_s,
+            self.cfg.drag_vertical_per_s,
+        );
+        let v_rel_body = r.transpose() * (s.v - self.wind);
+        let drag_acc = r * v_rel_body.component_mul(&drag);
+        let acc = thrust_dir * (self.cfg.thrust_gain * thrust) - Vec3::z() * GRAVITY - drag_acc;
+        // q̇ = ½ q ⊗ (0, ω), the quaternion form of (2).
+        let qd = nalgebra::Vector4::new(
+            -0.5 * (q.i * w.x + q.j * w.y + q.k * w.z),
+            0.5 * (q.w * w.x + q.j * w.z - q.k * w.y),
+            0.5 * (q.w * w.y + q.k * w.x - q.i * w.z),
+            0.5 * (q.w * w.z + q.i * w.y - q.j * w.x),
+        );
+        RigidState {
+            p: s.v,
+            v: acc,
+            q: qd,
+            thrust: if self.cfg.thrust_lag_s > 0.0 { (self.active.thrust - s.thrust) / self.cfg.thrust_lag_s } else { 0.0 },
+            rates: if self.cfg.rate_lag_s > 0.0 { (self.active.rates - s.rates) / self.cfg.rate_lag_s } else { Vec3::zeros() },
+        }
+    }
+
+    /// Eq. (10) per axis, set point first-order held from the last command.
+    fn integrate_nominal(&mut self, t: f64, h: f64) {
+        let c = self.active;
+        let setpoint = |time: f64| c.setpoint + c.setpoint_velocity * (time - c.setpoint_time);
+        for i in 0..3 {
+            let AxisDynamics { tau, zeta } = self.axes[i];
+            let f = |time: f64, p: f64, v: f64| -> (f64, f64) {
+                (v, (setpoint(time)[i] - p) / (tau * tau) - 2.0 * zeta / tau * v)
+            };
+            let (p, v) = (self.state.p[i], self.state.v[i]);
+            let (a1, b1) = f(t, p, v);
+            let (a2, b2) = f(t + 0.5 * h, p + 0.5 * h * a1, v + 0.5 * h * b1);
+            let (a3, b3) = f(t + 0.5 * h, p + 0.5 * h * a2, v + 0.5 * h * b2);
+            let (a4, b4) = f(t + h, p + h * a3, v + h * b3);
+            self.state.p[i] = p + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
+            self.state.v[i] = v + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ideal() -> PlantConfig {
+        PlantConfig {
+            thrust_lag_s: 0.0,
+            rate_lag_s: 0.0,
+            drag_horizontal_per_s: 0.0,
+            drag_vertical_per_s: 0.0,
+            thrust_gain: 1.0,
+            command_latency_s: 0.0,
+            gust_std_mps: 0.0,
+            gust_vertical_std_mps: 0.0,
+            ..PlantConfig::default()
+        }
+    }
+
+    fn axes() -> [AxisDynamics; 3] {
+        [AxisDynamics { tau: 0.35, zeta: 0.7 }; 3]
+    }
+
+    fn cmd(thrust: f64, rates: [f64; 3]) -> Command {
+        Command {
+            thrust_mps2: thrust,
+            body_rates: rates,
+            ..Command::default()
+        }
+    }
+
+    #[test]
+    fn hover_thrust_holds_position() {
+        let mut p = Plant::new(ideal(), axes(), Vec3::new(1.0, 2.0, 3.0), Vec3::zeros());
+        p.apply(&cmd(GRAVITY, [0.0; 3]));
+        p.advance(1.0);
+        assert!((p.position() - Vec3::new(1.0, 2.0, 3.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn free_fall_with_extra_thrust_matches_eq1() {
+        // a = g + 2 → p̈3 = 2 m/s² (eq. 1 with R = I): p3(1 s) = 1 m.
+        let mut p = Plant::new(ideal(), axes(), Vec3::zeros(), Vec3::zeros());
+        p.apply(&cmd(GRAVITY + 2.0, [0.0; 3]));
+        p.advance(1.0);
+        assert!((p.position().z - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn body_rate_rotates_as_eq2() {
+        // ω_x = 0.5 rad/s for 1 s: rotation by 0.5 rad about x.
+        let mut p = Plant::new(ideal(), axes(), Vec3::zeros(), Vec3::zeros());
+        p.apply(&cmd(GRAVITY, [0.5, 0.0, 0.0]));
+        p.advance(1.0);
+        let expected = Quat::from_axis_angle(&Vec3::x_axis(), 0.5);
+        assert!(p.attitude().angle_to(&expected) < 1e-9);
+    }
+
+    #[test]
+    fn saturation_eq3_eq4() {
+        let mut p = Plant::new(ideal(), axes(), Vec3::zeros(), Vec3::zeros());
+        p.apply(&cmd(1000.0, [100.0, 0.0, 0.0]));
+        p.advance(0.01);
+        let s = p.state_sample(0, 0.0);
+        assert_eq!(s.thrust_mps2, 20.0);
+        assert!((s.body_rates[0] - 600f64.to_radians()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn thrust_lag_is_first_order() {
+        let cfg = PlantConfig {
+            thrust_lag_s: 0.02,
+            ..ideal()
+        };
+        let mut p = Plant::new(cfg, axes(), Vec3::zeros(), Vec3::zeros());
+        p.apply(&cmd(GRAVITY + 5.0, [0.0; 3]));
+        p.advance(0.02);
+        let s = p.state_sample(0, 0.0);
+        let expected = GRAVITY + 5.0 * (1.0 - (-1.0f64).exp());
+        assert!((s.thrust_mps2 - expected).abs() < 1e-6, "{}", s.thrust_mps2);
+    }
+
+    #[test]
+    fn command_latency_delays_actuation() {
+        let cfg = PlantConfig {
+            command_latency_s: 0.01,
+            ..ideal()
+        };
+        let mut p = Plant::new(cfg, axes(), Vec3::zeros(), Vec3::zeros());
+        p.apply(&cmd(GRAVITY + 2.0, [0.0; 3]));
+        p.advance(0.01);
+        assert!(p.position().z.abs() < 1e-12);
+        p.advance(0.01);
+        assert!(p.position().z > 0.0);
+    }
+
+    #[test]
+    fn drag_decelerates_horizontal_motion() {
+        let cfg = PlantConfig {
+            drag_horizontal_per_s: 0.4,
+            ..ideal()
+        };
+        let mut p = Plant::new(cfg, axes(), Vec3::zeros(), Vec3::new(1.0, 0.0, 0.0));
+        p.apply(&cmd(GRAVITY, [0.0; 3]));
+        p.advance(1.0);
+        let v = p.state_sample(0, 0.0).velocity[0];
+        assert!((v - (-0.4f64).exp()).abs() < 1e-9, "{v}");
+    }
+
+    #[test]
+    fn nominal_model_is_eq10_step_response() {
+        // Step of 1 m in x: second-order response with τ = 0.35, ζ = 0.7.
+        let cfg = PlantConfig {
+            model: PlantModel::Nominal,
+            ..ideal()
+        };
+        let mut p = Plant::new(cfg, axes(), Vec3::zeros(), Vec3::zeros());
+        let mut c = cmd(GRAVITY, [0.0; 3]);
+        c.setpoint_position = [1.0, 0.0, 0.0];
+        p.apply(&c);
+        p.advance(1.0);
+        // Closed form for the underdamped step response.
+        let (tau, zeta, t): (f64, f64, f64) = (0.35, 0.7, 1.0);
+        let wn = 1.0 / tau;
+        let wd = wn * (1.0 - zeta * zeta).sqrt();
+        let y = 1.0
+            - (-zeta * wn * t).exp()
+                * ((wd * t).cos() + zeta / (1.0 - zeta * zeta).sqrt() * (wd * t).sin());
+        assert!((p.position().x - y).abs() < 1e-9, "{} vs {y}", p.position().x);
+    }
+
+    #[test]
+    fn halving_the_step_changes_little() {
+        let run = |rate: f64| {
+            let cfg = PlantConfig {
+                rate_hz: rate,
+                gust_std_mps: 0.0,
+                gust_vertical_std_mps: 0.0,
+                ..PlantConfig::default()
+            };
+            let mut p = Plant::new(cfg, axes(), Vec3::zeros(), Vec3::new(3.0, 0.0, 0.0));
+            for k in 0..400 {
+                let t = k as f64 * 0.005;
+                p.apply(&cmd(GRAVITY + 3.0 * t.sin(), [0.5 * t.cos(), 0.3, 0.1]));
+                p.advance(0.005);
+            }
+            p.position()
+        };
+        let d = (run(1000.0) - run(2000.0)).norm();
+        assert!(d < 1e-6, "difference {d} m");
+    }
+}

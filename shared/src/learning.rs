@@ -1,0 +1,544 @@
+//! The iteration-domain learning law of Sections III–IV and its schedule (V-B).
+//!
+//! - [`transfer_function`]: the nominal closed loop G(ω) of (18).
+//! - [`update`]: P̄^{i+1}(kΩ0) = P̄^i(kΩ0) − γ^i G^{-1}(kΩ0) E^i(kΩ0), eq. (19).
+//! - [`StepSize`]: γ^i of (30), or a constant.
+//! - [`transfer_speed`]: eq. (29), the correction moved from speed λ1 to λ2.
+//! - [`Learner`]: the schedule of Section V-B — settle at least one period after
+//!   each update, then measure (optionally averaging several periods), then update.
+//!   It consumes the controller's [`SetpointSample`]s and, at each
+//!   [`PeriodBoundary`], returns a verdict: a [`LearnerStatus`] and possibly a new
+//!   [`Correction`] applying from the next period.
+
+use crate::config::{check_range, ConfigError};
+use crate::dynamics::AxisDynamics;
+use crate::fourier::{decompose, Spectrum};
+use crate::math::{Complex, Vec3};
+use crate::msg::{self, Correction, Header, LearnerStatus, PeriodBoundary, SetpointSample, MAX_HARMONICS};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use std::f64::consts::PI;
+
+/// G(ω) of eq. (18) for one axis: `1 / (1 − τ²ω² + 2jζτω)`.
+pub fn transfer_function(axis: AxisDynamics, omega: f64) -> Complex {
+    Complex::new(1.0, 0.0) / inverse_transfer_function(axis, omega)
+}
+
+/// G^{-1}(ω) = 1 − τ²ω² + 2jζτω.
+pub fn inverse_transfer_function(axis: AxisDynamics, omega: f64) -> Complex {
+    let AxisDynamics { tau, zeta } = axis;
+    Complex::new(1.0 - tau * tau * omega * omega, 2.0 * zeta * tau * omega)
+}
+
+/// Eq. (19) in place: `correction ← correction − γ G^{-1}(kΩ0) E(kΩ0)` per axis.
+pub fn update(correction: &mut Spectrum, error: &Spectrum, gamma: f64, omega0: f64, axes: &[AxisDynamics; 3]) {
+    for (k, (p, e)) in correction.coefficients.iter_mut().zip(&error.coefficients).enumerate() {
+        for axis in 0..3 {
+            p[axis] -= inverse_transfer_function(axes[axis], k as f64 * omega0) * e[axis] * gamma;
+        }
+    }
+}
+
+/// Eq. (29): `P̄2(kλ2Ω0) = G^{-1}(kλ2Ω0) G(kλ1Ω0) P̄1(kλ1Ω0)`, with Ω0 = 2π/T the
+/// nominal fundamental.
+pub fn transfer_speed(correction: &Spectrum, lambda1: f64, lambda2: f64, nominal_period: f64, axes: &[AxisDynamics; 3]) -> Spectrum {
+    let omega0 = 2.0 * PI / nominal_period;
+    let mut out = correction.clone();
+    for (k, p) in out.coefficients.iter_mut().enumerate() {
+        for axis in 0..3 {
+            let w1 = k as f64 * lambda1 * omega0;
+            let w2 = k as f64 * lambda2 * omega0;
+            p[axis] *= inverse_transfer_function(axes[axis], w2) * transfer_function(axes[axis], w1);
+        }
+    }
+    out
+}
+
+/// The learning step size γ^i.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StepSize {
+    /// Eq. (30): γ^i = 1 for i ∈ {1, 2}, 3/i otherwise.
+    Paper,
+    /// A constant γ; (23) converges for 0 < γ < 2.
+    Constant(f64),
+}
+
+impl StepSize {
+    /// γ^i for the paper's 1-based iteration index `i`.
+    pub fn gamma(&self, i: u32) -> f64 {
+        match *self {
+            StepSize::Paper if i <= 2 => 1.0,
+            StepSize::Paper => 3.0 / i as f64,
+            StepSize::Constant(g) => g,
+        }
+    }
+}
+
+impl Serialize for StepSize {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            StepSize::Paper => s.serialize_str("paper"),
+            StepSize::Constant(g) => s.serialize_f64(*g),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for StepSize {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Name(String),
+            Number(f64),
+        }
+        match Raw::deserialize(d).map_err(|_| serde::de::Error::custom("expected \"paper\" or a number"))? {
+            Raw::Name(n) if n == "paper" => Ok(StepSize::Paper),
+            Raw::Name(n) => Err(serde::de::Error::custom(format!("expected \"paper\" or a number, got \"{n}\""))),
+            Raw::Number(g) => Ok(StepSize::Constant(g)),
+        }
+    }
+}
+
+/// Parameters of the learner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearningConfig {
+    /// Order N of the truncated series (12). Typical 5–20; at most 32.
+    pub harmonics: usize,
+    /// `"paper"` for eq. (30) or a constant γ in (0, 2).
+    pub step_size: StepSize,
+    /// Periods flown after each update before measuring (Section V-B step 3), ≥ 1.
+    pub settle_periods: u32,
+    /// Periods whose coefficients are averaged per measurement (Section V-B step 1), ≥ 1.
+    pub measure_periods: u32,
+    /// A measured period missing more than this fraction of its samples is discarded.
+    pub max_missing_fraction: f64,
+}
+
+impl Default for LearningConfig {
+    fn default() -> Self {
+        Self {
+            harmonics: 10,
+            step_size: StepSize::Paper,
+            settle_periods: 1,
+            measure_periods: 1,
+            max_missing_fraction: 0.2,
+        }
+    }
+}
+
+impl LearningConfig {
+    /// Checks every field against its accepted range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if !(1..=MAX_HARMONICS).contains(&self.harmonics) {
+            return Err(ConfigError::OutOfRange {
+                key: "learning.harmonics".into(),
+                value: self.harmonics.to_string(),
+                range: format!("1..={MAX_HARMONICS}"),
+            });
+        }
+        if let StepSize::Constant(g) = self.step_size {
+            if !(g > 0.0 && g < 2.0) {
+                return Err(ConfigError::OutOfRange {
+                    key: "learning.step_size".into(),
+                    value: g.to_string(),
+                    range: "\"paper\" or a number in (0, 2)".into(),
+                });
+            }
+        }
+        check_range("learning.settle_periods", self.settle_periods as f64, 1.0, 100.0)?;
+        check_range("learning.measure_periods", self.measure_periods as f64, 1.0, 100.0)?;
+        check_range("learning.max_missing_fraction", self.max_missing_fraction, 0.0, 0.9)?;
+        Ok(())
+    }
+}
+
+/// One speed level of the schedule: fly at `lambda` for `updates` updates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Level {
+    /// Speed factor λ.
+    pub lambda: f64,
+    /// Number of updates (19) at this speed.
+    pub updates: u32,
+}
+
+/// The speeds at which the learner iterates; after the last level's updates one
+/// final measurement ends the experiment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Schedule {
+    /// Levels in order.
+    pub levels: Vec<Level>,
+    /// Periods flown before the first measurement.
+    pub initial_settle_periods: u32,
+}
+
+/// One measured iteration, as written to `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IterationRecord {
+    /// Iteration index; 0 is the run without correction.
+    pub index: u64,
+    /// Speed factor λ.
+    pub lambda: f64,
+    /// Period T/λ, s.
+    pub period_s: f64,
+    /// Step size γ applied to this iteration's error.
+    pub step_size: f64,
+    /// ‖E(kΩ0)‖ over the three axes, k = 0..=N, m.
+    pub coefficient_norms_m: Vec<f64>,
+    /// Peak position error over the measured period(s), m.
+    pub peak_error_m: f64,
+    /// RMS position error over the measured period(s), m.
+    pub rms_error_m: f64,
+}
+
+impl IterationRecord {
+    /// The record carried by a status sample with [`LearnerStatus::EVENT_MEASURED`].
+    pub fn from_status(s: &LearnerStatus) -> Self {
+        Self {
+            index: s.iteration,
+            lambda: s.lambda,
+            period_s: s.period_s,
+            step_size: s.step_size,
+            coefficient_norms_m: s.coefficient_norms[..=s.harmonics as usize].to_vec(),
+            peak_error_m: s.peak_error_m,
+            rms_error_m: s.rms_error_m,
+        }
+    }
+}
+
+/// What the learner concluded at a period boundary.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Verdict {
+    /// Status of the ended period.
+    pub status: LearnerStatus,
+    /// A new correction, applying from the next period.
+    pub correction: Option<Correction>,
+}
+
+#[derive(Debug, Clone, Default)]
+struct PeriodAccumulator {
+    period: Option<u64>,
+    iteration: u64,
+    lambda: f64,
+    foreign: bool,
+    received: u32,
+    invalid: u32,
+    errors: Vec<(f64, Vec3)>,
+}
+
+/// The learner of Section V-B.
+#[derive(Debug, Clone)]
+pub struct Learner {
+    cfg: LearningConfig,
+    schedule: Schedule,
+    nominal_period: f64,
+    axes: [AxisDynamics; 3],
+    control_rate_hz: f64,
+    correction: Spectrum,
+    iteration: u64,
+    periods_flown: u32,
+    level: usize,
+    updates_at_level: u32,
+    acc: PeriodAccumulator,
+    measured: Vec<Spectrum>,
+    peak: f64,
+    sum_sq: f64,
+    count: u32,
+    missing: u32,
+    finished: bool,
+    seq: u64,
+}
+
+impl Learner {
+    /// A learner for a maneuver of nominal period `nominal_period` (s), flown by a
+    /// controller with closed-loop parameters `axes` at `control_rate_hz`.
+    pub fn new(cfg: LearningConfig, schedule: Schedule, nominal_period: f64, axes: [AxisDynamics; 3], control_rate_hz: f64) -> Self {
+        let n = cfg.harmonics;
+        Self {
+            cfg,
+            schedule,
+            nominal_period,
+            axes,
+            control_rate_hz,
+            correction: Spectrum::zeros(n),
+            iteration: 0,
+            periods_flown: 0,
+            level: 0,
+            updates_at_level: 0,
+            acc: PeriodAccumulator::default(),
+            measured: Vec::new(),
+            peak: 0.0,
+            sum_sq: 0.0,
+            count: 0,
+            missing: 0,
+            finished: false,
+            seq: 0,
+        }
+    }
+
+    /// λ of the current level.
+    pub fn lambda(&self) -> f64 {
+        self.schedule.levels[self.level].lambda
+    }
+
+    /// True once the schedule is complete.
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
+
+    /// The current correction P̄.
+    pub fn correction(&self) -> &Spectrum {
+        &self.correction
+    }
+
+    /// Accepts the controller's record of one tick.
+    pub fn on_sample(&mut self, s: &SetpointSample) {
+        if self.acc.period != Some(s.period_index) {
+            self.acc = PeriodAccumulator {
+                period: Some(s.period_index),
+                iteration: s.correction_iteration,
+                lambda: s.lambda,
+                foreign: false,
+                received: 0,
+                invalid: 0,
+                errors: Vec::with_capacity(self.acc.errors.capacity()),
+            };
+        }
+        if s.correction_iteration != self.iteration || s.correction_iteration != self.acc.iteration {
+            self.acc.foreign = true;
+            return;
+        }
+        self.acc.received += 1;
+        let measured = msg::vec3(s.measured_position);
+        if s.measured_valid == 0 || !msg::all_finite(&s.measured_position) {
+            self.acc.invalid += 1;
+            return;
+        }
+        let error = measured - msg::vec3(s.nominal_position);
+        self.acc.errors.push((s.time_in_period_s, error));
+    }
+
+    fn status(&mut self, period: u64, time_s: f64) -> LearnerStatus {
+        let mut s = LearnerStatus {
+            header: Header::new(self.seq, 0, time_s, f64::NAN),
+            period_index: period,
+            iteration: self.iteration,
+            harmonics: self.cfg.harmonics as u32,
+            lambda: self.lambda(),
+            period_s: self.nominal_period / self.lambda(),
+            step_size: self.cfg.step_size.gamma(self.updates_at_level + 1),
+            ..LearnerStatus::default()
+        };
+        s.header.tick = 0;
+        self.seq += 1;
+        s
+    }
+
+    /// Concludes the period that ended at `b`.
+    pub fn on_period_end(&mut self, b: &PeriodBoundary) -> Verdict {
+        let mut status = self.status(b.ended_period, b.boundary_time_s);
+        status.header.tick = b.header.tick;
+        let ours = self.acc.period == Some(b.ended_period) && !self.acc.foreign && self.acc.iteration == self.iteration;
+        if self.finished || !ours {
+            if self.finished {
+                status.events |= LearnerStatus::EVENT_FINISHED;
+            }
+            return Verdict { status, correction: None };
+        }
+        self.periods_flown += 1;
+        let settle = if self.iteration == 0 {
+            self.schedule.initial_settle_periods.max(1)
+        } else {
+            self.cfg.settle_periods
+        };
+        if self.periods_flown <= settle {
+            return Verdict { status, correction: None };
+        }
+        // Measure this period.
+        let lambda = self.acc.lambda;
+        let period_s = self.nominal_period / lambda;
+        let expected = (period_s * self.control_rate_hz).floor() as u32;
+        let missing = self.acc.invalid + expected.saturating_sub(self.acc.received);
+        let omega0 = 2.0 * PI / period_s;
+        let spectrum = if missing as f64 > self.cfg.max_missing_fraction * expected as f64 {
+            None
+        } else {
+            decompose(&self.acc.errors, omega0, self.cfg.harmonics).ok()
+        };
+        let Some(spectrum) = spectrum else {
+            status.events |= LearnerStatus::EVENT_DISCARDED;
+            status.samples_used = self.acc.errors.len() as u32;
+            status.samples_missing = missing;
+            return Verdict { status, correction: None };
+        };
+        for (_, e) in &self.acc.errors {
+            let n = e.norm();
+            self.peak = self.peak.max(n);
+            self.sum_sq += n * n;
+        }
+        self.count += self.acc.errors.len() as u32;
+        self.missing += missing;
+        self.measured.push(spectrum);
+        if self.measured.len() < self.cfg.measure_periods as usize {
+            return Verdict { status, correction: None };
+        }
+        // A complete measurement of iteration `self.iteration`.
+        let error = Spectrum::mean(&self.measured).expect("at least one period measured");
+        let gamma = self.cfg.step_size.gamma(self.updates_at_level + 1);
+        status.events |= LearnerStatus::EVENT_MEASURED;
+        for (k, n) in error.norms().iter().enumerate() {
+            status.coefficient_norms[k] = *n;
+        }
+        status.lambda = lambda;
+        status.period_s = period_s;
+        status.step_size = gamma;
+        status.peak_error_m = self.peak;
+        status.rms_error_m = (self.sum_sq / self.count.max(1) as f64).sqrt();
+        status.samples_used = self.count;
+        status.samples_missing = self.missing;
+        self.measured.clear();
+        self.peak = 0.0;
+        self.sum_sq = 0.0;
+        self.count = 0;
+        self.missing = 0;
+
+        let level = self.schedule.levels[self.level];
+        let last_level = self.level + 1 == self.schedule.levels.len();
+        if last_level && self.updates_at_level >= level.updates {
+            self.finished = true;
+            status.events |= LearnerStatus::EVENT_FINISHED;
+            return Verdict { status, correction: None };
+        }
+        update(&mut self.correction, &error, gamma, omega0, &self.axes);
+        self.updates_at_level += 1;
+        if self.updates_at_level >= level.updates && !last_level {
+            let next = self.schedule.levels[self.level + 1].lambda;
+            self.correction = transfer_speed(&self.correction, lambda, next, self.nominal_period, &self.axes);
+            self.level += 1;
+            self.updates_at_level = 0;
+            status.events |= LearnerStatus::EVENT_SPEED_CHANGED;
+        }
+        self.iteration += 1;
+        self.periods_flown = 0;
+        status.events |= LearnerStatus::EVENT_UPDATED;
+        let correction = self.correction_sample(b.ended_period + 1, b);
+        Verdict {
+            status,
+            correction: Some(correction),
+        }
+    }
+
+    fn correction_sample(&self, apply_from: u64, b: &PeriodBoundary) -> Correction {
+        let mut c = correction_sample(&self.correction, self.iteration, apply_from, self.lambda(), self.nominal_period);
+        c.header = Header::new(self.iteration, b.header.tick, b.boundary_time_s, f64::NAN);
+        c
+    }
+
+    /// Starts from a learnt correction (already at the schedule's first λ); it
+    /// counts as iteration 0.
+    pub fn start_from(&mut self, c: &Correction) {
+        self.correction = spectrum_of(c);
+    }
+}
+
+/// A correction sample carrying `spectrum` for periods at speed `lambda`.
+pub fn correction_sample(spectrum: &Spectrum, iteration: u64, apply_from: u64, lambda: f64, nominal_period: f64) -> Correction {
+    let mut c = Correction {
+        iteration,
+        apply_from_period: apply_from,
+        lambda,
+        period_s: nominal_period / lambda,
+        harmonics: spectrum.harmonics() as u32,
+        ..Correction::default()
+    };
+    for (k, p) in spectrum.coefficients.iter().enumerate().take(MAX_HARMONICS + 1) {
+        for axis in 0..3 {
+            c.coefficients_re[k][axis] = p[axis].re;
+            c.coefficients_im[k][axis] = p[axis].im;
+        }
+    }
+    c
+}
+
+/// The spectrum carried by a correction sample.
+pub fn spectrum_of(c: &Correction) -> Spectrum {
+    let n = (c.harmonics as usize).min(MAX_HARMONICS);
+    let mut s = Spectrum::zeros(n);
+    for k in 0..=n {
+        for axis in 0..3 {
+            s.coefficients[k][axis] = Complex::new(c.coefficients_re[k][axis], c.coefficients_im[k][axis]);
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const XY: AxisDynamics = AxisDynamics { tau: 0.35, zeta: 0.7 };
+
+    #[test]
+    fn eq18_by_hand() {
+        // ω = 1/τ: G = 1/(2jζ) = −j/(2·0.7).
+        let g = transfer_function(XY, 1.0 / 0.35);
+        assert!((g - Complex::new(0.0, -1.0 / 1.4)).norm() < 1e-12);
+        assert_eq!(transfer_function(XY, 0.0), Complex::new(1.0, 0.0));
+    }
+
+    #[test]
+    fn eq30_step_sizes() {
+        let s = StepSize::Paper;
+        let g: Vec<f64> = (1..=6).map(|i| s.gamma(i)).collect();
+        assert_eq!(g, vec![1.0, 1.0, 1.0, 0.75, 0.6, 0.5]);
+        assert_eq!(StepSize::Constant(0.3).gamma(9), 0.3);
+    }
+
+    #[test]
+    fn eq19_cancels_the_error_of_the_nominal_loop_in_one_step() {
+        // With γ = 1 the new correction's response through G is exactly −E.
+        let axes = [XY, XY, AxisDynamics { tau: 0.3, zeta: 0.8 }];
+        let mut e = Spectrum::zeros(3);
+        e.coefficients[2][0] = Complex::new(0.1, -0.2);
+        e.coefficients[1][2] = Complex::new(-0.05, 0.3);
+        let mut p = Spectrum::zeros(3);
+        let w = 1.7;
+        update(&mut p, &e, 1.0, w, &axes);
+        for k in 0..=3 {
+            for a in 0..3 {
+                let response = transfer_function(axes[a], k as f64 * w) * p.coefficients[k][a];
+                assert!((response + e.coefficients[k][a]).norm() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn eq29_preserves_the_response_of_the_correction() {
+        // G(kλ2Ω0)·P̄2 = G(kλ1Ω0)·P̄1: the correction's effect on the error is kept.
+        let axes = [XY; 3];
+        let mut p1 = Spectrum::zeros(4);
+        p1.coefficients[3][1] = Complex::new(0.2, 0.1);
+        let p2 = transfer_speed(&p1, 0.7, 0.75, 3.3, &axes);
+        let w0 = 2.0 * PI / 3.3;
+        let lhs = transfer_function(XY, 3.0 * 0.75 * w0) * p2.coefficients[3][1];
+        let rhs = transfer_function(XY, 3.0 * 0.7 * w0) * p1.coefficients[3][1];
+        assert!((lhs - rhs).norm() < 1e-12);
+        // And by hand for k = 1: G^{-1}(ω2) G(ω1).
+        let w1 = 0.7 * w0;
+        let w2 = 0.75 * w0;
+        let f = Complex::new(1.0 - 0.1225 * w2 * w2, 0.49 * w2) / Complex::new(1.0 - 0.1225 * w1 * w1, 0.49 * w1);
+        let mut q = Spectrum::zeros(1);
+        q.coefficients[1][0] = Complex::new(1.0, 0.0);
+        assert!((transfer_speed(&q, 0.7, 0.75, 3.3, &axes).coefficients[1][0] - f).norm() < 1e-12);
+    }
+
+    #[test]
+    fn step_size_parses_paper_or_number() {
+        #[derive(Deserialize)]
+        struct W {
+            s: StepSize,
+        }
+        assert_eq!(toml::from_str::<W>("s = \"paper\"").unwrap().s, StepSize::Paper);
+        assert_eq!(toml::from_str::<W>("s = 0.5").unwrap().s, StepSize::Constant(0.5));
+        assert!(toml::from_str::<W>("s = \"fast\"").is_err());
+    }
+}

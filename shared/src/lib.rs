@@ -1,0 +1,32 @@
+//! quad-ilc: frequency-domain iterative learning for periodic quadrocopter maneuvers.
+//!
+//! The pure math of the system of Hehn & D'Andrea, "A Frequency Domain Iterative
+//! Feed-Forward Learning Scheme for High Performance Periodic Quadrocopter
+//! Maneuvers". Nothing here does I/O, reads a clock or talks to another process:
+//! time is always an argument. The services in `services/` are thin adapters
+//! around these components.
+//!
+//! | module | paper |
+//! |---|---|
+//! | [`maneuver`] | Section V-A, the figure-eight; (25)–(27) time scaling |
+//! | [`dynamics`] | (1)–(4) and the unmodelled effects; (10) as the `nominal` plant |
+//! | [`control`] | (5)–(9) |
+//! | [`mocap`], [`observer`] | Section V: motion capture and the Luenberger observer |
+//! | [`fourier`] | (11)–(17) |
+//! | [`learning`] | (18)–(19), (29), (30), Section V-B |
+//! | [`experiment`] | the in-process composition (the reference run) |
+//! | [`msg`] | the samples the processes exchange |
+#![warn(missing_docs)]
+
+pub mod config;
+pub mod control;
+pub mod dynamics;
+pub mod experiment;
+pub mod fourier;
+pub mod learning;
+pub mod maneuver;
+pub mod math;
+pub mod mocap;
+pub mod msg;
+pub mod observer;
+pub mod rng;

@@ -1,0 +1,315 @@
+//! The samples exchanged between the processes, defined once.
+//!
+//! Every message is `#[repr(C)]`, fixed size, heap free and [`ZeroCopySend`], so
+//! iceoryx2 can hand it from one process to the next without copying. Each type
+//! name carries a version (`….v1`): two builds with different layouts refuse to
+//! connect instead of misreading each other's memory.
+//!
+//! Conventions: the world frame is right-handed with z up (m); the body frame
+//! has z along the thrust axis; quaternions are `[w, x, y, z]`, body to world.
+//! Every sample starts with a [`Header`] that carries the capture time of the
+//! motion-capture sample it derives from, so latency can be measured end to end.
+// The derive emits `unsafe impl ZeroCopySend`; this is the one place it is allowed.
+#![allow(unsafe_code)]
+
+use crate::math::{Quat, Vec3};
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Largest Fourier order N a [`Correction`] or [`LearnerStatus`] can carry.
+pub const MAX_HARMONICS: usize = 32;
+
+/// Common header of every sample.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Header {
+    /// Sequence number of this sample on its service, from 0.
+    pub seq: u64,
+    /// Control tick this sample belongs to (tick k is at `k / control_rate_hz` s).
+    pub tick: u64,
+    /// Experiment time of the sample, s (simulated time in lockstep, time since
+    /// start in real time).
+    pub time_s: f64,
+    /// Experiment time at which the motion-capture frame this sample derives
+    /// from was captured, s; `NaN` if none.
+    pub capture_time_s: f64,
+    /// Monotonic clock (`CLOCK_MONOTONIC`, ns) when the originating mocap sample
+    /// was published; 0 when unknown (lockstep runs).
+    pub origin_mono_ns: u64,
+    /// Monotonic clock (ns) when this sample was published; 0 in lockstep runs.
+    pub publish_mono_ns: u64,
+}
+
+impl Header {
+    /// A header for tick `tick` at experiment time `time_s`, derived from the
+    /// mocap frame captured at `capture_time_s`.
+    pub fn new(seq: u64, tick: u64, time_s: f64, capture_time_s: f64) -> Self {
+        Self {
+            seq,
+            tick,
+            time_s,
+            capture_time_s,
+            origin_mono_ns: 0,
+            publish_mono_ns: 0,
+        }
+    }
+}
+
+/// Converts a `[f64; 3]` field to a vector.
+pub fn vec3(a: [f64; 3]) -> Vec3 {
+    Vec3::new(a[0], a[1], a[2])
+}
+
+/// Converts a vector to a `[f64; 3]` field.
+pub fn arr3(v: &Vec3) -> [f64; 3] {
+    [v.x, v.y, v.z]
+}
+
+/// Converts a `[w, x, y, z]` field to a unit quaternion (renormalised).
+pub fn quat(a: [f64; 4]) -> Quat {
+    Quat::from_quaternion(nalgebra::Quaternion::new(a[0], a[1], a[2], a[3]))
+}
+
+/// Converts a unit quaternion to a `[w, x, y, z]` field.
+pub fn arr4(q: &Quat) -> [f64; 4] {
+    [q.w, q.i, q.j, q.k]
+}
+
+/// True when every value is finite.
+pub fn all_finite(values: &[f64]) -> bool {
+    values.iter().all(|v| v.is_finite())
+}
+
+/// Ground truth of the simulated vehicle (published by `plant-sim`), or the
+/// vehicle's own report (hardware bridge).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quad_ilc::VehicleState.v1")]
+pub struct VehicleState {
+    /// Header; `time_s` is the time of this state.
+    pub header: Header,
+    /// Position in the world frame, m.
+    pub position: [f64; 3],
+    /// Velocity in the world frame, m/s.
+    pub velocity: [f64; 3],
+    /// Attitude, body to world, `[w, x, y, z]`.
+    pub attitude: [f64; 4],
+    /// Actual body rates, rad/s.
+    pub body_rates: [f64; 3],
+    /// Actual mass-normalised collective thrust, m/s².
+    pub thrust_mps2: f64,
+    /// 1 while the vehicle runs its own failsafe (stale commands), else 0.
+    pub failsafe: u32,
+    /// Reserved, 0.
+    pub reserved: u32,
+}
+
+/// One motion-capture frame (published by `mocap-feed`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quad_ilc::MocapSample.v1")]
+pub struct MocapSample {
+    /// Header; `capture_time_s` is when the cameras captured this frame, and
+    /// `time_s` when it was delivered.
+    pub header: Header,
+    /// Frame number of the motion-capture system.
+    pub frame: u64,
+    /// Measured position in the world frame, m.
+    pub position: [f64; 3],
+    /// Measured attitude, body to world, `[w, x, y, z]`.
+    pub attitude: [f64; 4],
+    /// 1 if the rigid body was tracked in this frame, 0 if tracking was lost.
+    pub tracked: u32,
+    /// Reserved, 0.
+    pub reserved: u32,
+}
+
+/// Output of the Luenberger observer (published by `observer`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quad_ilc::StateEstimate.v1")]
+pub struct StateEstimate {
+    /// Header; `time_s` is the time the estimate refers to.
+    pub header: Header,
+    /// Estimated position, world frame, m.
+    pub position: [f64; 3],
+    /// Estimated velocity, world frame, m/s.
+    pub velocity: [f64; 3],
+    /// Estimated attitude, body to world, `[w, x, y, z]`.
+    pub attitude: [f64; 4],
+    /// Time since the last mocap frame was incorporated, s.
+    pub measurement_age_s: f64,
+    /// 1 when the estimate is older than the observer's staleness limit.
+    pub stale: u32,
+    /// 1 once at least one measurement has been incorporated.
+    pub initialised: u32,
+}
+
+/// Command to the vehicle (published by `controller`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quad_ilc::Command.v1")]
+pub struct Command {
+    /// Header; `time_s` is the tick the command is for.
+    pub header: Header,
+    /// Mass-normalised collective thrust, m/s² (eq. 6, clamped to eq. 3).
+    pub thrust_mps2: f64,
+    /// Body rates ω_x, ω_y, ω_z, rad/s (eq. 9 and the heading loop, clamped to eq. 4).
+    pub body_rates: [f64; 3],
+    /// Position set point p̂ this command tracks, m (used by the `nominal` plant).
+    pub setpoint_position: [f64; 3],
+    /// Time derivative of the set point, m/s (used by the `nominal` plant).
+    pub setpoint_velocity: [f64; 3],
+    /// 1 when the controller runs its fallback (stale estimate), else 0.
+    pub fallback: u32,
+    /// Reserved, 0.
+    pub reserved: u32,
+}
+
+/// What the controller flew at one tick, for the learner (published by `controller`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quad_ilc::SetpointSample.v1")]
+pub struct SetpointSample {
+    /// Header; `time_s` is the tick time.
+    pub header: Header,
+    /// Index of the maneuver period this tick belongs to, from 0.
+    pub period_index: u64,
+    /// Iteration of the correction in force (0: none).
+    pub correction_iteration: u64,
+    /// Start time of the current period, s.
+    pub period_start_s: f64,
+    /// Time since the start of the period, s, in `[0, T/λ)`.
+    pub time_in_period_s: f64,
+    /// Speed factor λ of this period (eqs. 25–27), typically 0.5–1.
+    pub lambda: f64,
+    /// Nominal trajectory p*(λt), m.
+    pub nominal_position: [f64; 3],
+    /// Set point p̂ = p*(λt) + p̄(t), m.
+    pub setpoint_position: [f64; 3],
+    /// Filtered (observer) position used by the controller at this tick, m.
+    pub measured_position: [f64; 3],
+    /// 1 if `measured_position` is backed by a recent mocap frame.
+    pub measured_valid: u32,
+    /// Reserved, 0.
+    pub reserved: u32,
+}
+
+/// Marks the end of a maneuver period (published by `controller` at the boundary).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quad_ilc::PeriodBoundary.v1")]
+pub struct PeriodBoundary {
+    /// Header; `time_s` is the first tick of the new period.
+    pub header: Header,
+    /// Index of the period that just ended.
+    pub ended_period: u64,
+    /// Exact end time of that period, s.
+    pub boundary_time_s: f64,
+}
+
+/// A learnt set-point correction p̄ as Fourier coefficients (published by `learner`).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quad_ilc::Correction.v1")]
+pub struct Correction {
+    /// Header.
+    pub header: Header,
+    /// Learning iteration that produced it (1 for the first update).
+    pub iteration: u64,
+    /// First period index at which it applies.
+    pub apply_from_period: u64,
+    /// Speed factor λ of the periods it applies to.
+    pub lambda: f64,
+    /// Period T/λ of those periods, s.
+    pub period_s: f64,
+    /// Fourier order N (coefficients 0..=N are meaningful).
+    pub harmonics: u32,
+    /// Reserved, 0.
+    pub reserved: u32,
+    /// Real parts of P̄(kΩ0), per harmonic k and axis, m.
+    pub coefficients_re: [[f64; 3]; MAX_HARMONICS + 1],
+    /// Imaginary parts of P̄(kΩ0), per harmonic k and axis, m.
+    pub coefficients_im: [[f64; 3]; MAX_HARMONICS + 1],
+}
+
+impl Default for Correction {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            iteration: 0,
+            apply_from_period: 0,
+            lambda: 1.0,
+            period_s: 0.0,
+            harmonics: 0,
+            reserved: 0,
+            coefficients_re: [[0.0; 3]; MAX_HARMONICS + 1],
+            coefficients_im: [[0.0; 3]; MAX_HARMONICS + 1],
+        }
+    }
+}
+
+/// What the learner concluded about one period (published by `learner`, one per period).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quad_ilc::LearnerStatus.v1")]
+pub struct LearnerStatus {
+    /// Header.
+    pub header: Header,
+    /// The period this verdict is about.
+    pub period_index: u64,
+    /// Index of the measured iteration (0: no correction), valid when `measured` is 1.
+    pub iteration: u64,
+    /// What happened: see [`LearnerStatus::EVENT_MEASURED`] and friends (bit set).
+    pub events: u32,
+    /// Fourier order N.
+    pub harmonics: u32,
+    /// Speed factor λ of the measured iteration.
+    pub lambda: f64,
+    /// Period T/λ, s.
+    pub period_s: f64,
+    /// Step size γ applied to this iteration's error (eq. 30 or constant).
+    pub step_size: f64,
+    /// Norm over the three axes of |E(kΩ0)|, k = 0..=N, m.
+    pub coefficient_norms: [f64; MAX_HARMONICS + 1],
+    /// Peak position error norm over the measured period(s), m.
+    pub peak_error_m: f64,
+    /// RMS position error norm over the measured period(s), m.
+    pub rms_error_m: f64,
+    /// Samples used in the measurement.
+    pub samples_used: u32,
+    /// Samples missing (dropouts) in the measurement.
+    pub samples_missing: u32,
+}
+
+impl LearnerStatus {
+    /// A measurement of an iteration completed with this period.
+    pub const EVENT_MEASURED: u32 = 1;
+    /// A new correction was published with this period.
+    pub const EVENT_UPDATED: u32 = 2;
+    /// The measurement was discarded (too many missing samples).
+    pub const EVENT_DISCARDED: u32 = 4;
+    /// λ changed and the correction was transferred by eq. (29).
+    pub const EVENT_SPEED_CHANGED: u32 = 8;
+    /// The experiment's schedule is complete.
+    pub const EVENT_FINISHED: u32 = 16;
+}
+
+impl Default for LearnerStatus {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            period_index: 0,
+            iteration: 0,
+            events: 0,
+            harmonics: 0,
+            lambda: 1.0,
+            period_s: 0.0,
+            step_size: 0.0,
+            coefficient_norms: [0.0; MAX_HARMONICS + 1],
+            peak_error_m: 0.0,
+            rms_error_m: 0.0,
+            samples_used: 0,
+            samples_missing: 0,
+        }
+    }
+}
