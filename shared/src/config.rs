@@ -6,7 +6,7 @@
 
 use crate::control::ControllerConfig;
 use crate::dynamics::{PlantConfig, PlantModel};
-use crate::learning::{Level, LearningConfig, Schedule};
+use crate::learning::{LearningConfig, Level, Schedule};
 use crate::maneuver::FigureEightParams;
 use crate::mocap::MocapConfig;
 use crate::observer::ObserverConfig;
@@ -117,11 +117,16 @@ impl ExperimentConfig {
                 updates: self.iterations,
             }],
             ScheduleKind::Ramp => {
-                let n = ((self.lambda_end - self.lambda_start) / self.lambda_step + 1e-9).floor() as u32;
+                let n = ((self.lambda_end - self.lambda_start) / self.lambda_step + 1e-9).floor()
+                    as u32;
                 (0..=n)
                     .map(|i| Level {
                         // Multiply, don't accumulate, so λ = 1.0 comes out exact.
-                        lambda: if i == n && ((self.lambda_start + n as f64 * self.lambda_step) - self.lambda_end).abs() < 1e-9 {
+                        lambda: if i == n
+                            && ((self.lambda_start + n as f64 * self.lambda_step) - self.lambda_end)
+                                .abs()
+                                < 1e-9
+                        {
                             self.lambda_end
                         } else {
                             self.lambda_start + i as f64 * self.lambda_step
@@ -140,17 +145,40 @@ impl ExperimentConfig {
     /// Checks every field against its accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
         check_range("experiment.lambda", self.lambda, 0.05, 1.5)?;
-        check_range("experiment.iterations", self.iterations as f64, 0.0, 10_000.0)?;
+        check_range(
+            "experiment.iterations",
+            self.iterations as f64,
+            0.0,
+            10_000.0,
+        )?;
         check_range("experiment.lambda_start", self.lambda_start, 0.05, 1.5)?;
         check_range("experiment.lambda_end", self.lambda_end, 0.05, 1.5)?;
         check_range("experiment.lambda_step", self.lambda_step, 0.001, 1.0)?;
-        check_range("experiment.iterations_per_step", self.iterations_per_step as f64, 1.0, 10_000.0)?;
-        check_range("experiment.initial_settle_periods", self.initial_settle_periods as f64, 1.0, 100.0)?;
-        check_range("experiment.control_rate_hz", self.control_rate_hz, 10.0, 10_000.0)?;
+        check_range(
+            "experiment.iterations_per_step",
+            self.iterations_per_step as f64,
+            1.0,
+            10_000.0,
+        )?;
+        check_range(
+            "experiment.initial_settle_periods",
+            self.initial_settle_periods as f64,
+            1.0,
+            100.0,
+        )?;
+        check_range(
+            "experiment.control_rate_hz",
+            self.control_rate_hz,
+            10.0,
+            10_000.0,
+        )?;
         if self.schedule == ScheduleKind::Ramp && self.lambda_end < self.lambda_start {
             return Err(ConfigError::Invalid {
                 key: "experiment.lambda_end".into(),
-                reason: format!("must not be below experiment.lambda_start = {}", self.lambda_start),
+                reason: format!(
+                    "must not be below experiment.lambda_start = {}",
+                    self.lambda_start
+                ),
             });
         }
         Ok(())
@@ -248,8 +276,18 @@ impl Config {
         self.mocap.validate()?;
         self.observer.validate()?;
         self.controller.validate()?;
-        check_range("launch.max_duration_s", self.launch.max_duration_s, 0.0, 1e7)?;
-        check_range("launch.stale_timeout_s", self.launch.stale_timeout_s, 0.001, 60.0)?;
+        check_range(
+            "launch.max_duration_s",
+            self.launch.max_duration_s,
+            0.0,
+            1e7,
+        )?;
+        check_range(
+            "launch.stale_timeout_s",
+            self.launch.stale_timeout_s,
+            0.001,
+            60.0,
+        )?;
         let ratio = self.plant.rate_hz / self.experiment.control_rate_hz;
         if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
             return Err(ConfigError::Invalid {

@@ -65,8 +65,18 @@ impl ControllerConfig {
         check_range("controller.zeta_z", self.zeta_z, 0.05, 5.0)?;
         check_range("controller.tau_rp_s", self.tau_rp_s, 0.001, 1.0)?;
         check_range("controller.yaw_gain_per_s", self.yaw_gain_per_s, 0.0, 100.0)?;
-        check_range("controller.thrust_max_mps2", self.thrust_max_mps2, GRAVITY, 200.0)?;
-        check_range("controller.thrust_min_mps2", self.thrust_min_mps2, 0.0, GRAVITY)?;
+        check_range(
+            "controller.thrust_max_mps2",
+            self.thrust_max_mps2,
+            GRAVITY,
+            200.0,
+        )?;
+        check_range(
+            "controller.thrust_min_mps2",
+            self.thrust_min_mps2,
+            0.0,
+            GRAVITY,
+        )?;
         check_range("controller.rate_max_dps", self.rate_max_dps, 1.0, 10_000.0)?;
         check_range("controller.tilt_max_deg", self.tilt_max_deg, 1.0, 89.0)?;
         Ok(())
@@ -119,7 +129,13 @@ impl PositionController {
 
     /// Commands for set point `setpoint` given the estimated position, velocity
     /// and rotation matrix R = ᴼ_V R (columns: body axes in the world frame).
-    pub fn compute(&self, setpoint: &Vec3, position: &Vec3, velocity: &Vec3, r: &Mat3) -> ControlOutput {
+    pub fn compute(
+        &self,
+        setpoint: &Vec3,
+        position: &Vec3,
+        velocity: &Vec3,
+        r: &Mat3,
+    ) -> ControlOutput {
         let c = &self.cfg;
         let axes = c.axes();
         // (5)
@@ -169,7 +185,12 @@ mod tests {
 
     #[test]
     fn hover_at_set_point_commands_g_and_no_rates() {
-        let out = ctl().compute(&Vec3::new(1.0, 2.0, 3.0), &Vec3::new(1.0, 2.0, 3.0), &Vec3::zeros(), &Mat3::identity());
+        let out = ctl().compute(
+            &Vec3::new(1.0, 2.0, 3.0),
+            &Vec3::new(1.0, 2.0, 3.0),
+            &Vec3::zeros(),
+            &Mat3::identity(),
+        );
         assert!((out.thrust - GRAVITY).abs() < 1e-12);
         assert!(out.body_rates.norm() < 1e-12);
     }
@@ -178,7 +199,12 @@ mod tests {
     fn eq5_and_eq6_by_hand() {
         // 0.1 m below the set point, rising at 0.2 m/s, level:
         // p̈̂3 = 0.1/0.09 − 2·0.8/0.3·0.2 = 1.1111 − 1.0667 = 0.04444; a = g + that.
-        let out = ctl().compute(&Vec3::new(0.0, 0.0, 1.0), &Vec3::new(0.0, 0.0, 0.9), &Vec3::new(0.0, 0.0, 0.2), &Mat3::identity());
+        let out = ctl().compute(
+            &Vec3::new(0.0, 0.0, 1.0),
+            &Vec3::new(0.0, 0.0, 0.9),
+            &Vec3::new(0.0, 0.0, 0.2),
+            &Mat3::identity(),
+        );
         let expected = 0.1 / 0.09 - 2.0 * 0.8 / 0.3 * 0.2;
         assert!((out.desired_acceleration.z - expected).abs() < 1e-12);
         assert!((out.thrust - (GRAVITY + expected)).abs() < 1e-12);
@@ -189,7 +215,12 @@ mod tests {
         // 0.1225 m behind in x at rest: p̈̂1 = 0.1225/0.1225 = 1 m/s²; level R = I,
         // a = g; R̂13 = 1/g; Ṙ13 = (1/g)/0.04; (9) with R = I: ω_y = −(−R11)·… :
         // ω_x = R21·Ṙ13 − R11·Ṙ23 = 0, ω_y = R22·Ṙ13 − R12·Ṙ23 = Ṙ13.
-        let out = ctl().compute(&Vec3::new(0.1225, 0.0, 0.0), &Vec3::zeros(), &Vec3::zeros(), &Mat3::identity());
+        let out = ctl().compute(
+            &Vec3::new(0.1225, 0.0, 0.0),
+            &Vec3::zeros(),
+            &Vec3::zeros(),
+            &Mat3::identity(),
+        );
         assert!((out.desired_acceleration.x - 1.0).abs() < 1e-12);
         let r13_dot = (1.0 / GRAVITY) / 0.04;
         assert!(out.body_rates.x.abs() < 1e-12);
@@ -201,7 +232,12 @@ mod tests {
         // Any attitude: the commanded rates must produce the requested Ṙ13, Ṙ23 via (2).
         let q = Quat::from_euler_angles(0.2, -0.3, 0.4);
         let r = *q.to_rotation_matrix().matrix();
-        let out = ctl().compute(&Vec3::new(0.3, -0.2, 0.1), &Vec3::zeros(), &Vec3::new(0.1, 0.2, 0.0), &r);
+        let out = ctl().compute(
+            &Vec3::new(0.3, -0.2, 0.1),
+            &Vec3::zeros(),
+            &Vec3::new(0.1, 0.2, 0.0),
+            &r,
+        );
         let w = out.body_rates;
         let skew = Mat3::new(0.0, -w.z, w.y, w.z, 0.0, -w.x, -w.y, w.x, 0.0);
         let r_dot = r * skew;
@@ -214,8 +250,16 @@ mod tests {
 
     #[test]
     fn outputs_are_clamped_to_eq3_eq4() {
-        let out = ctl().compute(&Vec3::new(50.0, 0.0, 50.0), &Vec3::zeros(), &Vec3::zeros(), &Mat3::identity());
+        let out = ctl().compute(
+            &Vec3::new(50.0, 0.0, 50.0),
+            &Vec3::zeros(),
+            &Vec3::zeros(),
+            &Mat3::identity(),
+        );
         assert_eq!(out.thrust, 20.0);
-        assert!(out.body_rates.iter().all(|w| w.abs() <= 600f64.to_radians() + 1e-12));
+        assert!(out
+            .body_rates
+            .iter()
+            .all(|w| w.abs() <= 600f64.to_radians() + 1e-12));
     }
 }

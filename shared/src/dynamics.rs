@@ -96,18 +96,43 @@ impl PlantConfig {
     /// Checks every field against its accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
         check_range("plant.rate_hz", self.rate_hz, 100.0, 100_000.0)?;
-        check_range("plant.thrust_max_mps2", self.thrust_max_mps2, GRAVITY, 200.0)?;
+        check_range(
+            "plant.thrust_max_mps2",
+            self.thrust_max_mps2,
+            GRAVITY,
+            200.0,
+        )?;
         check_range("plant.thrust_min_mps2", self.thrust_min_mps2, 0.0, GRAVITY)?;
         check_range("plant.rate_max_dps", self.rate_max_dps, 1.0, 10_000.0)?;
         check_range("plant.thrust_lag_s", self.thrust_lag_s, 0.0, 1.0)?;
         check_range("plant.rate_lag_s", self.rate_lag_s, 0.0, 1.0)?;
-        check_range("plant.drag_horizontal_per_s", self.drag_horizontal_per_s, 0.0, 10.0)?;
-        check_range("plant.drag_vertical_per_s", self.drag_vertical_per_s, 0.0, 10.0)?;
+        check_range(
+            "plant.drag_horizontal_per_s",
+            self.drag_horizontal_per_s,
+            0.0,
+            10.0,
+        )?;
+        check_range(
+            "plant.drag_vertical_per_s",
+            self.drag_vertical_per_s,
+            0.0,
+            10.0,
+        )?;
         check_range("plant.thrust_gain", self.thrust_gain, 0.5, 2.0)?;
         check_range("plant.command_latency_s", self.command_latency_s, 0.0, 0.5)?;
         check_range("plant.gust_std_mps", self.gust_std_mps, 0.0, 20.0)?;
-        check_range("plant.gust_vertical_std_mps", self.gust_vertical_std_mps, 0.0, 20.0)?;
-        check_range("plant.gust_time_constant_s", self.gust_time_constant_s, 0.01, 1000.0)?;
+        check_range(
+            "plant.gust_vertical_std_mps",
+            self.gust_vertical_std_mps,
+            0.0,
+            20.0,
+        )?;
+        check_range(
+            "plant.gust_time_constant_s",
+            self.gust_time_constant_s,
+            0.01,
+            1000.0,
+        )?;
         Ok(())
     }
 }
@@ -221,7 +246,12 @@ impl Plant {
 
     /// Current true attitude.
     pub fn attitude(&self) -> Quat {
-        msg::quat([self.state.q[0], self.state.q[1], self.state.q[2], self.state.q[3]])
+        msg::quat([
+            self.state.q[0],
+            self.state.q[1],
+            self.state.q[2],
+            self.state.q[3],
+        ])
     }
 
     /// The true state as a sample for tick `tick` at experiment time `time_s`.
@@ -275,6 +305,11 @@ impl Plant {
         let h = self.step();
         let steps = (duration / h).round() as u64;
         let t0 = self.time;
+        if self.cfg.model == PlantModel::Full {
+            // The gusts change on a time scale of about a second: one exact
+            // Ornstein–Uhlenbeck update per call is plenty and keeps RNG cost low.
+            self.update_wind(steps as f64 * h);
+        }
         for n in 0..steps {
             let t = t0 + n as f64 * h;
             // Half a step of slack: command times and step times are both multiples of h.
@@ -293,7 +328,6 @@ impl Plant {
     fn integrate(&mut self, t: f64, h: f64) {
         match self.cfg.model {
             PlantModel::Full => {
-                self.update_wind(h);
                 let s = self.state;
                 let k1 = self.derivative(&s);
                 let k2 = self.derivative(&s.axpy(0.5 * h, &k1));
@@ -303,7 +337,8 @@ impl Plant {
                 next.p += (k1.p + 2.0 * k2.p + 2.0 * k3.p + k4.p) * (h / 6.0);
                 next.v += (k1.v + 2.0 * k2.v + 2.0 * k3.v + k4.v) * (h / 6.0);
                 next.q += (k1.q + 2.0 * k2.q + 2.0 * k3.q + k4.q) * (h / 6.0);
-                next.thrust += (k1.thrust + 2.0 * k2.thrust + 2.0 * k3.thrust + k4.thrust) * (h / 6.0);
+                next.thrust +=
+                    (k1.thrust + 2.0 * k2.thrust + 2.0 * k3.thrust + k4.thrust) * (h / 6.0);
                 next.rates += (k1.rates + 2.0 * k2.rates + 2.0 * k3.rates + k4.rates) * (h / 6.0);
                 next.q /= next.q.norm();
                 self.state = next;
@@ -325,8 +360,16 @@ impl Plant {
 
     /// Actual thrust and rates in state `s`: the lag states, or the command when unlagged.
     fn actual_inputs(&self, s: &RigidState) -> (f64, Vec3) {
-        let thrust = if self.cfg.thrust_lag_s > 0.0 { s.thrust } else { self.active.thrust };
-        let rates = if self.cfg.rate_lag_s > 0.0 { s.rates } else { self.active.rates };
+        let thrust = if self.cfg.thrust_lag_s > 0.0 {
+            s.thrust
+        } else {
+            self.active.thrust
+        };
+        let rates = if self.cfg.rate_lag_s > 0.0 {
+            s.rates
+        } else {
+            self.active.rates
+        };
         (thrust, rates)
     }
 
@@ -351,8 +394,20 @@ impl Plant {
     fn derivative(&self, s: &RigidState) -> RigidState {
         let (thrust, w) = self.actual_inputs(s);
         let q = nalgebra::Quaternion::new(s.q[0], s.q[1], s.q[2], s.q[3]);
-        let r = nalgebra::UnitQuaternion::new_unchecked(q).to_rotation_matrix();
-        let r = r.matrix();
+        // Rotation matrix of the (unit, up to integration error) quaternion, written
+        // out: this is the hot path of every simulation.
+        let (qw, qx, qy, qz) = (q.w, q.i, q.j, q.k);
+        let r = crate::math::Mat3::new(
+            1.0 - 2.0 * (qy * qy + qz * qz),
+            2.0 * (qx * qy - qw * qz),
+            2.0 * (qx * qz + qw * qy),
+            2.0 * (qx * qy + qw * qz),
+            1.0 - 2.0 * (qx * qx + qz * qz),
+            2.0 * (qy * qz - qw * qx),
+            2.0 * (qx * qz - qw * qy),
+            2.0 * (qy * qz + qw * qx),
+            1.0 - 2.0 * (qx * qx + qy * qy),
+        );
         let thrust_dir = r.column(2).into_owned();
         let drag = Vec3::new(
             self.cfg.drag_horizontal_per_s,
@@ -373,8 +428,16 @@ impl Plant {
             p: s.v,
             v: acc,
             q: qd,
-            thrust: if self.cfg.thrust_lag_s > 0.0 { (self.active.thrust - s.thrust) / self.cfg.thrust_lag_s } else { 0.0 },
-            rates: if self.cfg.rate_lag_s > 0.0 { (self.active.rates - s.rates) / self.cfg.rate_lag_s } else { Vec3::zeros() },
+            thrust: if self.cfg.thrust_lag_s > 0.0 {
+                (self.active.thrust - s.thrust) / self.cfg.thrust_lag_s
+            } else {
+                0.0
+            },
+            rates: if self.cfg.rate_lag_s > 0.0 {
+                (self.active.rates - s.rates) / self.cfg.rate_lag_s
+            } else {
+                Vec3::zeros()
+            },
         }
     }
 
@@ -385,7 +448,10 @@ impl Plant {
         for i in 0..3 {
             let AxisDynamics { tau, zeta } = self.axes[i];
             let f = |time: f64, p: f64, v: f64| -> (f64, f64) {
-                (v, (setpoint(time)[i] - p) / (tau * tau) - 2.0 * zeta / tau * v)
+                (
+                    v,
+                    (setpoint(time)[i] - p) / (tau * tau) - 2.0 * zeta / tau * v,
+                )
             };
             let (p, v) = (self.state.p[i], self.state.v[i]);
             let (a1, b1) = f(t, p, v);
@@ -417,7 +483,10 @@ mod tests {
     }
 
     fn axes() -> [AxisDynamics; 3] {
-        [AxisDynamics { tau: 0.35, zeta: 0.7 }; 3]
+        [AxisDynamics {
+            tau: 0.35,
+            zeta: 0.7,
+        }; 3]
     }
 
     fn cmd(thrust: f64, rates: [f64; 3]) -> Command {
@@ -525,7 +594,11 @@ mod tests {
         let y = 1.0
             - (-zeta * wn * t).exp()
                 * ((wd * t).cos() + zeta / (1.0 - zeta * zeta).sqrt() * (wd * t).sin());
-        assert!((p.position().x - y).abs() < 1e-9, "{} vs {y}", p.position().x);
+        assert!(
+            (p.position().x - y).abs() < 1e-9,
+            "{} vs {y}",
+            p.position().x
+        );
     }
 
     #[test]

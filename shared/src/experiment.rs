@@ -20,7 +20,10 @@ use crate::learning::{spectrum_of, IterationRecord, Learner};
 use crate::maneuver::{FigureEight, ManeuverError};
 use crate::math::{Vec3, GRAVITY};
 use crate::mocap::MocapSim;
-use crate::msg::{self, Command, Correction, Header, LearnerStatus, MocapSample, PeriodBoundary, SetpointSample, StateEstimate, VehicleState};
+use crate::msg::{
+    self, Command, Correction, Header, LearnerStatus, MocapSample, PeriodBoundary, SetpointSample,
+    StateEstimate, VehicleState,
+};
 use crate::observer::Observer;
 use std::f64::consts::PI;
 use thiserror::Error;
@@ -111,7 +114,12 @@ impl ControllerStage {
         let end = self.period_start + self.period_duration();
         if t + 1e-9 >= end {
             self.boundary_pending = Some(end);
-            let mut header = Header::new(self.period_index, est.header.tick, t, est.header.capture_time_s);
+            let mut header = Header::new(
+                self.period_index,
+                est.header.tick,
+                t,
+                est.header.capture_time_s,
+            );
             header.origin_mono_ns = est.header.origin_mono_ns;
             Some(PeriodBoundary {
                 header,
@@ -129,7 +137,11 @@ impl ControllerStage {
             self.period_index += 1;
             self.period_start = end;
             let next = self.period_index;
-            if let Some(pos) = self.pending.iter().rposition(|c| c.apply_from_period <= next) {
+            if let Some(pos) = self
+                .pending
+                .iter()
+                .rposition(|c| c.apply_from_period <= next)
+            {
                 let c = self.pending[pos];
                 self.pending.drain(..=pos);
                 self.correction = spectrum_of(&c);
@@ -149,13 +161,20 @@ impl ControllerStage {
 
         let position = msg::vec3(est.position);
         let velocity = msg::vec3(est.velocity);
-        let usable = est.initialised == 1 && est.stale == 0 && msg::all_finite(&est.position) && msg::all_finite(&est.velocity) && msg::all_finite(&est.attitude);
+        let usable = est.initialised == 1
+            && est.stale == 0
+            && msg::all_finite(&est.position)
+            && msg::all_finite(&est.velocity)
+            && msg::all_finite(&est.attitude);
         let (thrust, rates, fallback) = if usable {
             self.hold_position = None;
             let r = *msg::quat(est.attitude).to_rotation_matrix().matrix();
             let out = self.law.compute(&setpoint, &position, &velocity, &r);
             (out.thrust, out.body_rates, 0)
-        } else if est.initialised == 1 && msg::all_finite(&est.position) && msg::all_finite(&est.attitude) {
+        } else if est.initialised == 1
+            && msg::all_finite(&est.position)
+            && msg::all_finite(&est.attitude)
+        {
             // Stale estimate: hold the last usable position with the same law, on
             // the predicted state, instead of chasing the moving set point.
             let hold = *self.hold_position.get_or_insert(position);
@@ -262,17 +281,36 @@ pub fn time_limit(cfg: &Config, nominal_period: f64) -> f64 {
 }
 
 /// Runs the whole experiment in one process, deterministically.
-pub fn run_in_process(cfg: &Config, start: Option<&Correction>, monitor: &mut dyn Monitor) -> Result<RunOutput, ExperimentError> {
+pub fn run_in_process(
+    cfg: &Config,
+    start: Option<&Correction>,
+    monitor: &mut dyn Monitor,
+) -> Result<RunOutput, ExperimentError> {
     cfg.validate()?;
     let maneuver = FigureEight::design(&cfg.maneuver)?;
     let rate = cfg.experiment.control_rate_hz;
     let dt = 1.0 / rate;
     let axes = cfg.controller.axes();
-    let mut plant = Plant::new(cfg.plant.clone(), axes, initial_position(&maneuver), Vec3::zeros());
+    let mut plant = Plant::new(
+        cfg.plant.clone(),
+        axes,
+        initial_position(&maneuver),
+        Vec3::zeros(),
+    );
     let mut mocap = MocapSim::new(cfg.effective_mocap(), rate, cfg.plant.seed)?;
-    let mut observer = Observer::new(cfg.observer.clone(), cfg.mocap.rate_hz, cfg.plant.model == PlantModel::Nominal);
+    let mut observer = Observer::new(
+        cfg.observer.clone(),
+        cfg.mocap.rate_hz,
+        cfg.plant.model == PlantModel::Nominal,
+    );
     let mut controller = ControllerStage::new(cfg, maneuver.clone());
-    let mut learner = Learner::new(cfg.learning.clone(), cfg.experiment.schedule(), maneuver.period(), axes, rate);
+    let mut learner = Learner::new(
+        cfg.learning.clone(),
+        cfg.experiment.schedule(),
+        maneuver.period(),
+        axes,
+        rate,
+    );
     let start = match start {
         Some(c) => Some(prepare_start(cfg, &maneuver, c)?),
         None => None,
@@ -308,7 +346,8 @@ pub fn run_in_process(cfg: &Config, start: Option<&Correction>, monitor: &mut dy
             }
             monitor.on_status(&verdict.status);
             if verdict.status.events & LearnerStatus::EVENT_MEASURED != 0 {
-                out.records.push(IterationRecord::from_status(&verdict.status));
+                out.records
+                    .push(IterationRecord::from_status(&verdict.status));
             }
             out.statuses.push(verdict.status);
             if verdict.status.events & LearnerStatus::EVENT_FINISHED != 0 {
@@ -336,17 +375,31 @@ pub fn run_in_process(cfg: &Config, start: Option<&Correction>, monitor: &mut dy
 }
 
 /// Checks a loaded correction and moves it by (29) to the schedule's first λ.
-pub fn prepare_start(cfg: &Config, maneuver: &FigureEight, c: &Correction) -> Result<Correction, ExperimentError> {
+pub fn prepare_start(
+    cfg: &Config,
+    maneuver: &FigureEight,
+    c: &Correction,
+) -> Result<Correction, ExperimentError> {
     check_corrections(cfg, maneuver, c)?;
     let lambda0 = cfg.experiment.schedule().levels[0].lambda;
-    let spectrum = crate::learning::transfer_speed(&spectrum_of(c), c.lambda, lambda0, maneuver.period(), &cfg.controller.axes());
+    let spectrum = crate::learning::transfer_speed(
+        &spectrum_of(c),
+        c.lambda,
+        lambda0,
+        maneuver.period(),
+        &cfg.controller.axes(),
+    );
     let mut out = crate::learning::correction_sample(&spectrum, 0, 0, lambda0, maneuver.period());
     out.header = c.header;
     Ok(out)
 }
 
 /// Refuses a corrections sample made for another maneuver period or harmonic count.
-pub fn check_corrections(cfg: &Config, maneuver: &FigureEight, c: &Correction) -> Result<(), ExperimentError> {
+pub fn check_corrections(
+    cfg: &Config,
+    maneuver: &FigureEight,
+    c: &Correction,
+) -> Result<(), ExperimentError> {
     if c.harmonics as usize != cfg.learning.harmonics {
         return Err(ExperimentError::Corrections(format!(
             "made with {} harmonics, this experiment uses learning.harmonics = {}",

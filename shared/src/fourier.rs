@@ -104,7 +104,11 @@ impl Spectrum {
 /// Least-squares decomposition of samples `(t, value)` into the truncated series
 /// of order `harmonics` with fundamental `omega0` (rad/s). Times are relative to
 /// the period start.
-pub fn decompose(samples: &[(f64, Vec3)], omega0: f64, harmonics: usize) -> Result<Spectrum, FourierError> {
+pub fn decompose(
+    samples: &[(f64, Vec3)],
+    omega0: f64,
+    harmonics: usize,
+) -> Result<Spectrum, FourierError> {
     let m = 2 * harmonics + 1;
     if samples.len() < m {
         return Err(FourierError::TooFewSamples {
@@ -114,7 +118,11 @@ pub fn decompose(samples: &[(f64, Vec3)], omega0: f64, harmonics: usize) -> Resu
     }
     // Normal equations AᵀA x = Aᵀy, accumulated row by row (no n×m matrix).
     let mut ata = DMatrix::<f64>::zeros(m, m);
-    let mut aty = [DVector::<f64>::zeros(m), DVector::<f64>::zeros(m), DVector::<f64>::zeros(m)];
+    let mut aty = [
+        DVector::<f64>::zeros(m),
+        DVector::<f64>::zeros(m),
+        DVector::<f64>::zeros(m),
+    ];
     let mut phi = DVector::<f64>::zeros(m);
     for (t, y) in samples {
         basis(*t, omega0, harmonics, phi.as_mut_slice());
@@ -167,7 +175,14 @@ mod tests {
         let samples: Vec<(f64, Vec3)> = (0..940)
             .map(|i| {
                 let t = i as f64 * 0.005;
-                (t, Vec3::new(0.3 + 2.0 * (w * t).cos() + 0.5 * (3.0 * w * t).sin(), 0.0, 0.0))
+                (
+                    t,
+                    Vec3::new(
+                        0.3 + 2.0 * (w * t).cos() + 0.5 * (3.0 * w * t).sin(),
+                        0.0,
+                        0.0,
+                    ),
+                )
             })
             .collect();
         let s = decompose(&samples, w, 10).unwrap();
@@ -189,13 +204,20 @@ mod tests {
             })
             .collect();
         let s = decompose(&samples, w, 10).unwrap();
-        assert!(s.norms().iter().enumerate().all(|(k, &x)| if k == 1 { (x - 1.0).abs() < 1e-9 } else { x < 1e-9 }));
+        assert!(s.norms().iter().enumerate().all(|(k, &x)| if k == 1 {
+            (x - 1.0).abs() < 1e-9
+        } else {
+            x < 1e-9
+        }));
     }
 
     #[test]
     fn too_few_samples_is_an_error() {
         let samples = vec![(0.0, Vec3::zeros()); 5];
-        assert!(matches!(decompose(&samples, 1.0, 10), Err(FourierError::TooFewSamples { .. })));
+        assert!(matches!(
+            decompose(&samples, 1.0, 10),
+            Err(FourierError::TooFewSamples { .. })
+        ));
     }
 
     proptest! {

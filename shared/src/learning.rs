@@ -14,7 +14,9 @@ use crate::config::{check_range, ConfigError};
 use crate::dynamics::AxisDynamics;
 use crate::fourier::{decompose, Spectrum};
 use crate::math::{Complex, Vec3};
-use crate::msg::{self, Correction, Header, LearnerStatus, PeriodBoundary, SetpointSample, MAX_HARMONICS};
+use crate::msg::{
+    self, Correction, Header, LearnerStatus, PeriodBoundary, SetpointSample, MAX_HARMONICS,
+};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use std::f64::consts::PI;
 
@@ -30,8 +32,19 @@ pub fn inverse_transfer_function(axis: AxisDynamics, omega: f64) -> Complex {
 }
 
 /// Eq. (19) in place: `correction ← correction − γ G^{-1}(kΩ0) E(kΩ0)` per axis.
-pub fn update(correction: &mut Spectrum, error: &Spectrum, gamma: f64, omega0: f64, axes: &[AxisDynamics; 3]) {
-    for (k, (p, e)) in correction.coefficients.iter_mut().zip(&error.coefficients).enumerate() {
+pub fn update(
+    correction: &mut Spectrum,
+    error: &Spectrum,
+    gamma: f64,
+    omega0: f64,
+    axes: &[AxisDynamics; 3],
+) {
+    for (k, (p, e)) in correction
+        .coefficients
+        .iter_mut()
+        .zip(&error.coefficients)
+        .enumerate()
+    {
         for axis in 0..3 {
             p[axis] -= inverse_transfer_function(axes[axis], k as f64 * omega0) * e[axis] * gamma;
         }
@@ -40,14 +53,21 @@ pub fn update(correction: &mut Spectrum, error: &Spectrum, gamma: f64, omega0: f
 
 /// Eq. (29): `P̄2(kλ2Ω0) = G^{-1}(kλ2Ω0) G(kλ1Ω0) P̄1(kλ1Ω0)`, with Ω0 = 2π/T the
 /// nominal fundamental.
-pub fn transfer_speed(correction: &Spectrum, lambda1: f64, lambda2: f64, nominal_period: f64, axes: &[AxisDynamics; 3]) -> Spectrum {
+pub fn transfer_speed(
+    correction: &Spectrum,
+    lambda1: f64,
+    lambda2: f64,
+    nominal_period: f64,
+    axes: &[AxisDynamics; 3],
+) -> Spectrum {
     let omega0 = 2.0 * PI / nominal_period;
     let mut out = correction.clone();
     for (k, p) in out.coefficients.iter_mut().enumerate() {
         for axis in 0..3 {
             let w1 = k as f64 * lambda1 * omega0;
             let w2 = k as f64 * lambda2 * omega0;
-            p[axis] *= inverse_transfer_function(axes[axis], w2) * transfer_function(axes[axis], w1);
+            p[axis] *=
+                inverse_transfer_function(axes[axis], w2) * transfer_function(axes[axis], w1);
         }
     }
     out
@@ -90,9 +110,13 @@ impl<'de> Deserialize<'de> for StepSize {
             Name(String),
             Number(f64),
         }
-        match Raw::deserialize(d).map_err(|_| serde::de::Error::custom("expected \"paper\" or a number"))? {
+        match Raw::deserialize(d)
+            .map_err(|_| serde::de::Error::custom("expected \"paper\" or a number"))?
+        {
             Raw::Name(n) if n == "paper" => Ok(StepSize::Paper),
-            Raw::Name(n) => Err(serde::de::Error::custom(format!("expected \"paper\" or a number, got \"{n}\""))),
+            Raw::Name(n) => Err(serde::de::Error::custom(format!(
+                "expected \"paper\" or a number, got \"{n}\""
+            ))),
             Raw::Number(g) => Ok(StepSize::Constant(g)),
         }
     }
@@ -145,9 +169,24 @@ impl LearningConfig {
                 });
             }
         }
-        check_range("learning.settle_periods", self.settle_periods as f64, 1.0, 100.0)?;
-        check_range("learning.measure_periods", self.measure_periods as f64, 1.0, 100.0)?;
-        check_range("learning.max_missing_fraction", self.max_missing_fraction, 0.0, 0.9)?;
+        check_range(
+            "learning.settle_periods",
+            self.settle_periods as f64,
+            1.0,
+            100.0,
+        )?;
+        check_range(
+            "learning.measure_periods",
+            self.measure_periods as f64,
+            1.0,
+            100.0,
+        )?;
+        check_range(
+            "learning.max_missing_fraction",
+            self.max_missing_fraction,
+            0.0,
+            0.9,
+        )?;
         Ok(())
     }
 }
@@ -251,7 +290,13 @@ pub struct Learner {
 impl Learner {
     /// A learner for a maneuver of nominal period `nominal_period` (s), flown by a
     /// controller with closed-loop parameters `axes` at `control_rate_hz`.
-    pub fn new(cfg: LearningConfig, schedule: Schedule, nominal_period: f64, axes: [AxisDynamics; 3], control_rate_hz: f64) -> Self {
+    pub fn new(
+        cfg: LearningConfig,
+        schedule: Schedule,
+        nominal_period: f64,
+        axes: [AxisDynamics; 3],
+        control_rate_hz: f64,
+    ) -> Self {
         let n = cfg.harmonics;
         Self {
             cfg,
@@ -303,7 +348,8 @@ impl Learner {
                 errors: Vec::with_capacity(self.acc.errors.capacity()),
             };
         }
-        if s.correction_iteration != self.iteration || s.correction_iteration != self.acc.iteration {
+        if s.correction_iteration != self.iteration || s.correction_iteration != self.acc.iteration
+        {
             self.acc.foreign = true;
             return;
         }
@@ -337,12 +383,17 @@ impl Learner {
     pub fn on_period_end(&mut self, b: &PeriodBoundary) -> Verdict {
         let mut status = self.status(b.ended_period, b.boundary_time_s);
         status.header.tick = b.header.tick;
-        let ours = self.acc.period == Some(b.ended_period) && !self.acc.foreign && self.acc.iteration == self.iteration;
+        let ours = self.acc.period == Some(b.ended_period)
+            && !self.acc.foreign
+            && self.acc.iteration == self.iteration;
         if self.finished || !ours {
             if self.finished {
                 status.events |= LearnerStatus::EVENT_FINISHED;
             }
-            return Verdict { status, correction: None };
+            return Verdict {
+                status,
+                correction: None,
+            };
         }
         self.periods_flown += 1;
         let settle = if self.iteration == 0 {
@@ -351,7 +402,10 @@ impl Learner {
             self.cfg.settle_periods
         };
         if self.periods_flown <= settle {
-            return Verdict { status, correction: None };
+            return Verdict {
+                status,
+                correction: None,
+            };
         }
         // Measure this period.
         let lambda = self.acc.lambda;
@@ -368,7 +422,10 @@ impl Learner {
             status.events |= LearnerStatus::EVENT_DISCARDED;
             status.samples_used = self.acc.errors.len() as u32;
             status.samples_missing = missing;
-            return Verdict { status, correction: None };
+            return Verdict {
+                status,
+                correction: None,
+            };
         };
         for (_, e) in &self.acc.errors {
             let n = e.norm();
@@ -379,7 +436,10 @@ impl Learner {
         self.missing += missing;
         self.measured.push(spectrum);
         if self.measured.len() < self.cfg.measure_periods as usize {
-            return Verdict { status, correction: None };
+            return Verdict {
+                status,
+                correction: None,
+            };
         }
         // A complete measurement of iteration `self.iteration`.
         let error = Spectrum::mean(&self.measured).expect("at least one period measured");
@@ -406,13 +466,22 @@ impl Learner {
         if last_level && self.updates_at_level >= level.updates {
             self.finished = true;
             status.events |= LearnerStatus::EVENT_FINISHED;
-            return Verdict { status, correction: None };
+            return Verdict {
+                status,
+                correction: None,
+            };
         }
         update(&mut self.correction, &error, gamma, omega0, &self.axes);
         self.updates_at_level += 1;
         if self.updates_at_level >= level.updates && !last_level {
             let next = self.schedule.levels[self.level + 1].lambda;
-            self.correction = transfer_speed(&self.correction, lambda, next, self.nominal_period, &self.axes);
+            self.correction = transfer_speed(
+                &self.correction,
+                lambda,
+                next,
+                self.nominal_period,
+                &self.axes,
+            );
             self.level += 1;
             self.updates_at_level = 0;
             status.events |= LearnerStatus::EVENT_SPEED_CHANGED;
@@ -428,7 +497,13 @@ impl Learner {
     }
 
     fn correction_sample(&self, apply_from: u64, b: &PeriodBoundary) -> Correction {
-        let mut c = correction_sample(&self.correction, self.iteration, apply_from, self.lambda(), self.nominal_period);
+        let mut c = correction_sample(
+            &self.correction,
+            self.iteration,
+            apply_from,
+            self.lambda(),
+            self.nominal_period,
+        );
         c.header = Header::new(self.iteration, b.header.tick, b.boundary_time_s, f64::NAN);
         c
     }
@@ -441,7 +516,13 @@ impl Learner {
 }
 
 /// A correction sample carrying `spectrum` for periods at speed `lambda`.
-pub fn correction_sample(spectrum: &Spectrum, iteration: u64, apply_from: u64, lambda: f64, nominal_period: f64) -> Correction {
+pub fn correction_sample(
+    spectrum: &Spectrum,
+    iteration: u64,
+    apply_from: u64,
+    lambda: f64,
+    nominal_period: f64,
+) -> Correction {
     let mut c = Correction {
         iteration,
         apply_from_period: apply_from,
@@ -450,7 +531,12 @@ pub fn correction_sample(spectrum: &Spectrum, iteration: u64, apply_from: u64, l
         harmonics: spectrum.harmonics() as u32,
         ..Correction::default()
     };
-    for (k, p) in spectrum.coefficients.iter().enumerate().take(MAX_HARMONICS + 1) {
+    for (k, p) in spectrum
+        .coefficients
+        .iter()
+        .enumerate()
+        .take(MAX_HARMONICS + 1)
+    {
         for axis in 0..3 {
             c.coefficients_re[k][axis] = p[axis].re;
             c.coefficients_im[k][axis] = p[axis].im;
@@ -465,7 +551,8 @@ pub fn spectrum_of(c: &Correction) -> Spectrum {
     let mut s = Spectrum::zeros(n);
     for k in 0..=n {
         for axis in 0..3 {
-            s.coefficients[k][axis] = Complex::new(c.coefficients_re[k][axis], c.coefficients_im[k][axis]);
+            s.coefficients[k][axis] =
+                Complex::new(c.coefficients_re[k][axis], c.coefficients_im[k][axis]);
         }
     }
     s
@@ -475,7 +562,10 @@ pub fn spectrum_of(c: &Correction) -> Spectrum {
 mod tests {
     use super::*;
 
-    const XY: AxisDynamics = AxisDynamics { tau: 0.35, zeta: 0.7 };
+    const XY: AxisDynamics = AxisDynamics {
+        tau: 0.35,
+        zeta: 0.7,
+    };
 
     #[test]
     fn eq18_by_hand() {
@@ -496,7 +586,14 @@ mod tests {
     #[test]
     fn eq19_cancels_the_error_of_the_nominal_loop_in_one_step() {
         // With γ = 1 the new correction's response through G is exactly −E.
-        let axes = [XY, XY, AxisDynamics { tau: 0.3, zeta: 0.8 }];
+        let axes = [
+            XY,
+            XY,
+            AxisDynamics {
+                tau: 0.3,
+                zeta: 0.8,
+            },
+        ];
         let mut e = Spectrum::zeros(3);
         e.coefficients[2][0] = Complex::new(0.1, -0.2);
         e.coefficients[1][2] = Complex::new(-0.05, 0.3);
@@ -525,7 +622,8 @@ mod tests {
         // And by hand for k = 1: G^{-1}(ω2) G(ω1).
         let w1 = 0.7 * w0;
         let w2 = 0.75 * w0;
-        let f = Complex::new(1.0 - 0.1225 * w2 * w2, 0.49 * w2) / Complex::new(1.0 - 0.1225 * w1 * w1, 0.49 * w1);
+        let f = Complex::new(1.0 - 0.1225 * w2 * w2, 0.49 * w2)
+            / Complex::new(1.0 - 0.1225 * w1 * w1, 0.49 * w1);
         let mut q = Spectrum::zeros(1);
         q.coefficients[1][0] = Complex::new(1.0, 0.0);
         assert!((transfer_speed(&q, 0.7, 0.75, 3.3, &axes).coefficients[1][0] - f).norm() < 1e-12);
@@ -537,8 +635,14 @@ mod tests {
         struct W {
             s: StepSize,
         }
-        assert_eq!(toml::from_str::<W>("s = \"paper\"").unwrap().s, StepSize::Paper);
-        assert_eq!(toml::from_str::<W>("s = 0.5").unwrap().s, StepSize::Constant(0.5));
+        assert_eq!(
+            toml::from_str::<W>("s = \"paper\"").unwrap().s,
+            StepSize::Paper
+        );
+        assert_eq!(
+            toml::from_str::<W>("s = 0.5").unwrap().s,
+            StepSize::Constant(0.5)
+        );
         assert!(toml::from_str::<W>("s = \"fast\"").is_err());
     }
 }

@@ -34,11 +34,25 @@
 //! * **Splines.** Each spline is a seventh-order polynomial per axis that matches
 //!   position, velocity, acceleration and jerk of the semicircles at both ends, so
 //!   that the inputs (thrust and body rates) are continuous. Its duration is the
-//!   shortest for which (3) and (4) hold everywhere along it: candidate durations
-//!   are scanned upwards from a provable lower bound in steps of 0.2 %, each
-//!   candidate is checked at thousands of points, and the first feasible bracket is
-//!   refined by bisection. At the junctions the thrust sits exactly at `a_max`, so
-//!   the bounds are compared with a relative tolerance of `1e-9`.
+//!   shortest for which (3) and (4) hold everywhere along it. Feasibility is not
+//!   monotone in the duration, so there is no bisection over the whole range:
+//!   candidate durations are scanned upwards in steps of 0.2 % from a provable
+//!   lower bound (the chord flown at full horizontal acceleration) to 100 times
+//!   that bound. A candidate is rejected as soon as one of 257 samples violates a
+//!   bound; otherwise it is accepted only if the extremes of the inputs, taken
+//!   over 4097 samples and refined between samples by golden-section search, are
+//!   within the bounds. Only the first feasible 0.2 % bracket is then refined by
+//!   bisection, to a relative `1e-9`. At the junctions the thrust (or, when the
+//!   semicircle is rate-limited, the rate) sits exactly at its bound, so the
+//!   bounds are compared with a relative tolerance of `1e-9`.
+//!
+//! The design is the paper's: the fastest semicircle first, then the fastest
+//! spline for it. It is not a joint optimum. For a few bounds no spline fits the
+//! fastest semicircle although a slower one would (e.g. `rate_max_dps` = 211 with
+//! the other defaults: the circle alone needs 210.9 °/s), and a lower `a_max` can
+//! give a shorter period (with `L` = 3 m, `Rs` = 0.5 m, `a_max` = 15 m/s² flies
+//! faster than 17.65 m/s²). In such cases the design reports the error, or the
+//! slower maneuver, rather than searching for a slower semicircle.
 //!
 //! The body-rate bound is applied to the rotation rate of the thrust direction,
 //! `|ṅ| = |j − (n·j) n| / a` with `n` the unit thrust direction and `j` the jerk, which
@@ -477,7 +491,11 @@ fn inputs_from(acc: Vec3, jerk: Vec3) -> (f64, f64) {
     let f = acc + Vec3::new(0.0, 0.0, GRAVITY);
     let a = f.norm();
     if a == 0.0 {
-        let rate = if jerk.norm() == 0.0 { 0.0 } else { f64::INFINITY };
+        let rate = if jerk.norm() == 0.0 {
+            0.0
+        } else {
+            f64::INFINITY
+        };
         return (0.0, rate);
     }
     let n = f / a;
@@ -685,7 +703,8 @@ impl FigureEight {
         };
         // Dense acceptance checks both splines (they are mirror images of each other
         // in exact arithmetic, so the coarse rejection looks at A only).
-        let coarse_ok = |ts: f64| Spline7::new(&a_start, &a_end, ts).satisfies_sampled(&bounds, COARSE_SAMPLES);
+        let coarse_ok =
+            |ts: f64| Spline7::new(&a_start, &a_end, ts).satisfies_sampled(&bounds, COARSE_SAMPLES);
         let dense_ok = |ts: f64| {
             let (a, b) = make(ts);
             a.satisfies(&bounds, DENSE_SAMPLES) && b.satisfies(&bounds, DENSE_SAMPLES)
@@ -1024,7 +1043,10 @@ mod tests {
         ];
         for (t, [x, y]) in cases {
             let p = e.sample(t).position;
-            assert!((p.x - x).abs() < 1e-9 && (p.y - y).abs() < 1e-9, "t={t}: {p:?}");
+            assert!(
+                (p.x - x).abs() < 1e-9 && (p.y - y).abs() < 1e-9,
+                "t={t}: {p:?}"
+            );
             assert_eq!(p.z, 1.5);
         }
     }
@@ -1102,11 +1124,9 @@ mod tests {
             }),
             "thrust_max_mps2 must exceed g = 9.81 m/s² (got 9)"
         );
-        assert!(err(FigureEightParams {
-            radius_m: 0.0,
-            ..d
-        })
-        .starts_with("radius_m must be positive"));
+        assert!(
+            err(FigureEightParams { radius_m: 0.0, ..d }).starts_with("radius_m must be positive")
+        );
         assert!(err(FigureEightParams {
             rate_max_dps: -3.0,
             ..d
@@ -1142,12 +1162,15 @@ mod tests {
     #[test]
     fn infeasible_bounds_are_rejected_with_their_name() {
         let d = FigureEightParams::default();
+        // Just above the rate on the thrust-limited circle (about 210.9 °/s) the
+        // circle keeps its full speed, and every spline that keeps the rate below
+        // the bound pushes the thrust above a_max right after a junction.
         let msg = err(FigureEightParams {
-            rate_max_dps: 5.0,
+            rate_max_dps: 211.0,
             ..d
         });
         assert!(
-            msg.starts_with("no spline duration satisfies rate_max_dps = 5"),
+            msg.starts_with("no spline duration satisfies rate_max_dps = 211, thrust_max_mps2"),
             "{msg}"
         );
         // A level maneuver needs only g at the crossing of the splines.
@@ -1166,6 +1189,21 @@ mod tests {
             ..d
         });
         assert!(msg.starts_with("no semicircle speed satisfies thrust_min_mps2 = 15"));
+    }
+
+    #[test]
+    fn low_rate_bounds_give_slow_maneuvers() {
+        // Below the circle's rate the circle slows down and a slow spline exists.
+        for rate in [5.0, 100.0, 200.0] {
+            let p = FigureEightParams {
+                rate_max_dps: rate,
+                ..Default::default()
+            };
+            let e = FigureEight::design(&p).unwrap();
+            let s = e.summary();
+            assert!(s.max_rate_dps <= rate * (1.0 + 1e-9), "{s:?}");
+            assert!(s.period_s > 3.3, "{s:?}");
+        }
     }
 
     #[test]
@@ -1255,63 +1293,5 @@ mod tests {
                 "spline_time_s"
             ]
         );
-    }
-}
-#[cfg(test)]
-mod explore_tmp {
-    use super::*;
-    #[test]
-    #[ignore]
-    fn explore() {
-        let d = FigureEightParams::default();
-        for (l, rs, amax, amin, w) in [
-            (4.0, 0.75, 17.65, 1.0, 500.0),
-            (4.0, 0.75, 17.65, 1.0, 5.0),
-            (4.0, 0.75, 17.65, 1.0, 1.0),
-            (4.0, 0.75, 17.65, 1.0, 100.0),
-            (4.0, 0.75, 17.65, 1.0, 200.0),
-            (4.0, 0.75, 17.65, 1.0, 211.0),
-            (4.0, 0.75, 17.65, 1.0, 250.0),
-            (3.0, 0.5, 17.65, 1.0, 500.0),
-            (4.0, 0.75, 13.0, 1.0, 500.0),
-            (4.0, 0.75, 11.0, 1.0, 500.0),
-            (4.0, 0.75, 17.65, 1.0, 1000.0),
-            (4.0, 0.75, 17.65, 1.0, 1e6),
-            (1.0, 1.0, 17.65, 1.0, 500.0),
-            (0.1, 1.0, 17.65, 1.0, 500.0),
-        ] {
-            let p = FigureEightParams { length_m: l, radius_m: rs, thrust_max_mps2: amax, thrust_min_mps2: amin, rate_max_dps: w, ..d };
-            let t0 = std::time::Instant::now();
-            let r = FigureEight::design(&p);
-            let dt = t0.elapsed();
-            match r {
-                Ok(e) => println!("{l} {rs} {amax} {amin} {w}: {:?} in {dt:?}", e.summary()),
-                Err(e) => println!("{l} {rs} {amax} {amin} {w}: ERR {e} in {dt:?}"),
-            }
-        }
-    }
-}
-#[cfg(test)]
-mod explore_tmp2 {
-    use super::*;
-    #[test]
-    #[ignore]
-    fn islands() {
-        let d = FigureEightParams::default();
-        for (l, rs, amax, w) in [(4.0, 0.75, 17.65, 500.0), (3.0, 0.5, 17.65, 500.0), (4.0, 0.75, 13.0, 500.0), (4.0, 0.75, 17.65, 1000.0), (4.0, 0.75, 17.65, 250.0), (4.0, 0.75, 17.65, 100.0), (1.0,1.0,17.65,500.0)] {
-            let p = FigureEightParams { length_m: l, radius_m: rs, thrust_max_mps2: amax, rate_max_dps: w, ..d };
-            let e = FigureEight::design(&p).unwrap();
-            let bounds = Bounds::new(&p);
-            let a0 = e.left.boundary(e.circle_time);
-            let a1 = e.right.boundary(0.0);
-            let mut ts = 0.3;
-            let mut n_ok = 0;
-            let mut first = None;
-            while ts < e.spline_time {
-                if Spline7::new(&a0, &a1, ts).satisfies(&bounds, 8192) { n_ok += 1; if first.is_none() { first = Some(ts); } }
-                ts += 2e-5 * e.spline_time;
-            }
-            println!("{l} {rs} {amax} {w}: Ts={} feasible below: {n_ok} first {first:?}", e.spline_time);
-        }
     }
 }

@@ -54,8 +54,18 @@ impl MocapConfig {
         check_range("mocap.rate_hz", self.rate_hz, 1.0, 10_000.0)?;
         check_range("mocap.latency_s", self.latency_s, 0.0, 1.0)?;
         check_range("mocap.position_noise_m", self.position_noise_m, 0.0, 1.0)?;
-        check_range("mocap.attitude_noise_rad", self.attitude_noise_rad, 0.0, 1.0)?;
-        check_range("mocap.dropout_probability", self.dropout_probability, 0.0, 1.0)?;
+        check_range(
+            "mocap.attitude_noise_rad",
+            self.attitude_noise_rad,
+            0.0,
+            1.0,
+        )?;
+        check_range(
+            "mocap.dropout_probability",
+            self.dropout_probability,
+            0.0,
+            1.0,
+        )?;
         check_range("mocap.dropout_mean_s", self.dropout_mean_s, 0.0, 10.0)?;
         Ok(())
     }
@@ -170,7 +180,11 @@ impl MocapSim {
             header: Header::new(0, truth.header.tick, t, t),
             frame: self.frame,
             position: if tracked { msg::arr3(&p) } else { [0.0; 3] },
-            attitude: if tracked { msg::arr4(&q) } else { [1.0, 0.0, 0.0, 0.0] },
+            attitude: if tracked {
+                msg::arr4(&q)
+            } else {
+                [1.0, 0.0, 0.0, 0.0]
+            },
             tracked: u32::from(tracked),
             reserved: 0,
         };
@@ -215,7 +229,9 @@ mod tests {
     #[test]
     fn slower_mocap_repeats_frames() {
         let mut m = MocapSim::new(MocapConfig::default().ideal(), 400.0, 1).unwrap();
-        let frames: Vec<u64> = (0..6).map(|k| m.on_truth(&truth(k, k as f64)).frame).collect();
+        let frames: Vec<u64> = (0..6)
+            .map(|k| m.on_truth(&truth(k, k as f64)).frame)
+            .collect();
         assert_eq!(frames, vec![0, 0, 1, 1, 2, 2]);
     }
 

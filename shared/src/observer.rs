@@ -42,7 +42,12 @@ impl Default for ObserverConfig {
 impl ObserverConfig {
     /// Checks every field against its accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("observer.bandwidth_rad_s", self.bandwidth_rad_s, 0.1, 1000.0)?;
+        check_range(
+            "observer.bandwidth_rad_s",
+            self.bandwidth_rad_s,
+            0.1,
+            1000.0,
+        )?;
         check_range("observer.stale_after_s", self.stale_after_s, 0.001, 10.0)?;
         Ok(())
     }
@@ -161,7 +166,11 @@ impl Observer {
         if fresh {
             self.last_frame = Some(sample.frame);
         }
-        if fresh && sample.tracked == 1 && msg::all_finite(&sample.position) && msg::all_finite(&sample.attitude) {
+        if fresh
+            && sample.tracked == 1
+            && msg::all_finite(&sample.position)
+            && msg::all_finite(&sample.attitude)
+        {
             let y = msg::vec3(sample.position);
             let capture = sample.header.capture_time_s;
             let q_meas = msg::quat(sample.attitude);
@@ -174,6 +183,12 @@ impl Observer {
                 self.p = y;
                 self.v = Vec3::zeros();
                 self.initialised = true;
+                // Estimates from before the first frame mean nothing.
+                self.history.clear();
+                self.history.push_back(Past {
+                    time: t,
+                    position: self.p,
+                });
             }
             self.q = q_meas * Quat::from_scaled_axis(self.rates * age);
             self.last_capture = capture;
@@ -236,7 +251,14 @@ mod tests {
 
     #[test]
     fn converges_to_a_constant_velocity_track() {
-        let mut o = Observer::new(ObserverConfig { use_thrust_input: true, ..ObserverConfig::default() }, 200.0, false);
+        let mut o = Observer::new(
+            ObserverConfig {
+                use_thrust_input: true,
+                ..ObserverConfig::default()
+            },
+            200.0,
+            false,
+        );
         let mut est = None;
         for k in 0..400u64 {
             let t = k as f64 * 0.005;
@@ -245,7 +267,11 @@ mod tests {
             est = Some(o.on_mocap(&frame(k, t, capture, k, 2.0 * capture)));
         }
         let e = est.unwrap();
-        assert!((e.position[0] - 2.0 * 1.995).abs() < 1e-3, "{:?}", e.position);
+        assert!(
+            (e.position[0] - 2.0 * 1.995).abs() < 1e-3,
+            "{:?}",
+            e.position
+        );
         assert!((e.velocity[0] - 2.0).abs() < 1e-3, "{:?}", e.velocity);
         assert_eq!(e.stale, 0);
     }

@@ -28,7 +28,8 @@ pub struct Summary<'a> {
 
 /// Reads and validates a configuration file; errors are one line.
 pub fn load_config(path: &Path) -> anyhow::Result<Config> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read config {}", path.display()))?;
     Ok(Config::from_toml(&text, &path.display().to_string())?)
 }
 
@@ -36,8 +37,11 @@ pub fn load_config(path: &Path) -> anyhow::Result<Config> {
 pub fn write_summary(out: &Path, records: &[IterationRecord]) -> anyhow::Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let path = out.join("summary.json");
-    let text = serde_json::to_string_pretty(&Summary { iterations: records })?;
-    std::fs::write(&path, text + "\n").with_context(|| format!("cannot write {}", path.display()))?;
+    let text = serde_json::to_string_pretty(&Summary {
+        iterations: records,
+    })?;
+    std::fs::write(&path, text + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }
 

@@ -1,7 +1,9 @@
 //! `quad-ilc`: the user-facing command line of the project.
 
+mod cmd_launch;
 mod cmd_maneuver;
 mod cmd_simulate;
+mod supervisor;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -20,6 +22,8 @@ enum Command {
     Maneuver(cmd_maneuver::Args),
     /// Run the learning experiment in one process (the deterministic reference).
     Simulate(cmd_simulate::Args),
+    /// Run the experiment through the five processes of the pipeline (iceoryx2).
+    Launch(cmd_launch::Args),
 }
 
 fn main() -> ExitCode {
@@ -27,5 +31,6 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Maneuver(args) => cmd_maneuver::run(args),
         Command::Simulate(args) => cmd_simulate::run(args),
+        Command::Launch(args) => cmd_launch::run(args),
     }
 }

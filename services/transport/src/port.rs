@@ -119,7 +119,10 @@ impl<T: Message> Publisher<T> {
             Overflow::Block { .. } => self.subscriber_count(),
             Overflow::Overwrite => 0,
         };
-        let sample = self.publisher.loan_uninit().map_err(|e| self.send_error(e))?;
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| self.send_error(e))?;
         let sample = sample.write_payload(*value);
         let delivered = sample.send().map_err(|e| match e {
             SendError::UnableToDeliver if signal::latched() => TransportError::Shutdown,

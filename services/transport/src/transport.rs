@@ -207,11 +207,7 @@ impl Transport {
     }
 
     /// Opens (or creates) `topic` and a subscriber on it.
-    pub fn subscriber<T: Message>(
-        &self,
-        topic: &str,
-        opts: TopicOptions,
-    ) -> Result<Subscriber<T>> {
+    pub fn subscriber<T: Message>(&self, topic: &str, opts: TopicOptions) -> Result<Subscriber<T>> {
         let (service, event) = self.open_topic::<T>(topic, &opts)?;
         port::new_subscriber(topic, service, &event, &opts)
     }
@@ -377,7 +373,9 @@ mod tests {
     fn options_are_checked() {
         assert!(check_options("t", &TopicOptions::default()).is_ok());
         assert!(check_options("t", &TopicOptions::latest()).is_ok());
-        let bad = TopicOptions::default().with_buffer_size(2).with_history_size(3);
+        let bad = TopicOptions::default()
+            .with_buffer_size(2)
+            .with_history_size(3);
         let err = check_options("t", &bad).unwrap_err();
         assert!(err.to_string().contains("topic 't'"));
     }

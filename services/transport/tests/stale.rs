@@ -48,11 +48,11 @@ fn run_and_kill_child(prefix: &str) {
         .spawn()
         .unwrap();
     let stdout = child.stdout.take().unwrap();
-    // Ends at READY, or at EOF if the child fails.
+    // Ends at READY (the harness may prefix the line), or at EOF if the child fails.
     let ready = BufReader::new(stdout)
         .lines()
         .map_while(Result::ok)
-        .any(|line| line.trim() == "READY");
+        .any(|line| line.trim_end().ends_with("READY"));
     child.kill().unwrap();
     child.wait().unwrap();
     assert!(ready, "the child did not get ready");

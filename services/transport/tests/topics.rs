@@ -318,7 +318,14 @@ fn loss_at_a_not_yet_connected_subscriber_is_reported() {
     assert_eq!(publisher.send(&command(1)).unwrap(), 1);
     let err = publisher.send(&command(2)).unwrap_err();
     assert!(
-        matches!(err, TransportError::Undelivered { delivered: 0, expected: 1, .. }),
+        matches!(
+            err,
+            TransportError::Undelivered {
+                delivered: 0,
+                expected: 1,
+                ..
+            }
+        ),
         "{err:?}"
     );
     assert_eq!(subscriber.try_recv().unwrap().unwrap().header.seq, 1);

@@ -1,0 +1,102 @@
+//! The `quad-ilc maneuver` command line contract.
+
+use std::process::{Command, Output};
+
+fn quad_ilc(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_quad-ilc"))
+        .arg("maneuver")
+        .args(args)
+        .output()
+        .expect("run quad-ilc")
+}
+
+fn within(value: f64, target: f64, rel: f64) -> bool {
+    (value - target).abs() <= rel * target
+}
+
+#[test]
+fn maneuver_json_has_the_paper_numbers() {
+    let out = quad_ilc(&["--json"]);
+    assert!(out.status.success(), "{out:?}");
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(stdout.trim_end().lines().count(), 1, "{stdout}");
+    let json: serde_json::Value = serde_json::from_str(&stdout).expect("one JSON object");
+    let obj = json.as_object().expect("an object");
+    let mut keys: Vec<&str> = obj.keys().map(String::as_str).collect();
+    keys.sort_unstable();
+    assert_eq!(
+        keys,
+        [
+            "circle_time_s",
+            "max_rate_dps",
+            "max_speed_mps",
+            "max_thrust_mps2",
+            "mean_speed_mps",
+            "path_length_m",
+            "period_s",
+            "spline_time_s"
+        ]
+    );
+    let get = |k: &str| obj[k].as_f64().unwrap_or_else(|| panic!("{k} is a number"));
+    // The paper rounds to T = 3.3 s, 4 m/s mean and 6 m/s top speed.
+    assert!(within(get("period_s"), 3.3, 0.02), "{json}");
+    assert!(within(get("mean_speed_mps"), 4.0, 0.02), "{json}");
+    assert!(within(get("max_speed_mps"), 6.0, 0.02), "{json}");
+    assert!(within(get("circle_time_s"), 0.710, 0.01), "{json}");
+    assert!(within(get("spline_time_s"), 0.933, 0.01), "{json}");
+    assert!(get("max_thrust_mps2") <= 17.65 * (1.0 + 1e-6), "{json}");
+    assert!(get("max_rate_dps") <= 500.0 * (1.0 + 1e-6), "{json}");
+}
+
+#[test]
+fn maneuver_options_change_the_design() {
+    let out = quad_ilc(&[
+        "--length",
+        "3",
+        "--radius",
+        "0.5",
+        "--thrust-max",
+        "15",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{out:?}");
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // A shorter course (the paper's path is 13.3 m long).
+    let length = json["path_length_m"].as_f64().unwrap();
+    assert!(length > 8.0 && length < 12.0, "{json}");
+    assert!(json["max_thrust_mps2"].as_f64().unwrap() <= 15.0 * (1.0 + 1e-6));
+}
+
+#[test]
+fn maneuver_text_summary() {
+    let out = quad_ilc(&[]);
+    assert!(out.status.success(), "{out:?}");
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    assert!(stdout.lines().count() > 3, "{stdout}");
+    assert!(stdout.contains("period"), "{stdout}");
+    assert!(
+        stdout.contains("3.28") || stdout.contains("3.29"),
+        "{stdout}"
+    );
+}
+
+fn assert_rejected(args: &[&str], parameter: &str) {
+    let out = quad_ilc(args);
+    assert_eq!(out.status.code(), Some(2), "{args:?}: {out:?}");
+    assert!(out.stdout.is_empty(), "{args:?}: {out:?}");
+    let stderr = String::from_utf8(out.stderr).unwrap();
+    let lines: Vec<&str> = stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "{args:?}: {stderr}");
+    assert!(lines[0].starts_with("error: "), "{stderr}");
+    assert!(lines[0].contains(parameter), "{args:?}: {stderr}");
+}
+
+#[test]
+fn maneuver_rejects_bad_parameters() {
+    assert_rejected(&["--length", "-1"], "length_m");
+    assert_rejected(&["--thrust-max", "9"], "thrust_max_mps2");
+    assert_rejected(&["--radius", "0", "--json"], "radius_m");
+    assert_rejected(&["--rate-max", "NaN"], "rate_max_dps");
+    assert_rejected(&["--thrust-min", "12"], "thrust_min_mps2");
+    assert_rejected(&["--rate-max", "211"], "rate_max_dps");
+}
