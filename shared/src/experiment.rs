@@ -407,7 +407,7 @@ pub fn check_corrections(
         )));
     }
     let expected = maneuver.period() / c.lambda;
-    if !(c.lambda > 0.0) || (expected - c.period_s).abs() > 1e-6 * expected {
+    if c.lambda.is_nan() || c.lambda <= 0.0 || (expected - c.period_s).abs() > 1e-6 * expected {
         return Err(ExperimentError::Corrections(format!(
             "made for a maneuver of period {:.6} s at λ = {}, this maneuver's is {:.6} s",
             c.period_s, c.lambda, expected

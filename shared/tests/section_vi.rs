@@ -70,8 +70,7 @@ fn ramp_reaches_full_speed_with_transferred_corrections_as_in_fig5() {
             let settled = out
                 .records
                 .iter()
-                .filter(|r| r.lambda == w[1].lambda)
-                .last()
+                .rfind(|r| r.lambda == w[1].lambda)
                 .unwrap();
             assert!(
                 max_norm(settled) < 0.3 * max_norm(&w[1]),
@@ -115,10 +114,13 @@ fn same_config_and_seed_give_identical_bits_and_other_seeds_differ() {
     assert_ne!(bits(&a.records), bits(&c.records));
 }
 
+/// One period of errors: (period index, correction iteration, λ, (t, error) samples).
+type PeriodErrors = (u64, u64, f64, Vec<(f64, quad_ilc::math::Vec3)>);
+
 /// Collects the filtered-position error of every tick, per period.
 #[derive(Default)]
 struct ErrorLog {
-    periods: Vec<(u64, u64, f64, Vec<(f64, quad_ilc::math::Vec3)>)>,
+    periods: Vec<PeriodErrors>,
 }
 
 impl Monitor for ErrorLog {

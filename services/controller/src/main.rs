@@ -46,7 +46,8 @@ fn drain_corrections(
     corrections: &Subscriber<Correction>,
 ) -> anyhow::Result<()> {
     while let Some(c) = corrections.try_recv()? {
-        if c.harmonics as usize > quad_ilc::msg::MAX_HARMONICS || !(c.lambda > 0.0) {
+        let finite = c.coefficients_re.iter().chain(c.coefficients_im.iter()).all(|k| quad_ilc::msg::all_finite(k));
+        if c.harmonics as usize > quad_ilc::msg::MAX_HARMONICS || !c.lambda.is_finite() || c.lambda <= 0.0 || !finite {
             tracing::warn!(iteration = c.iteration, "rejected a malformed correction");
             continue;
         }

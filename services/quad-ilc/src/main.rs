@@ -1,5 +1,6 @@
 //! `quad-ilc`: the user-facing command line of the project.
 
+mod cmd_bench;
 mod cmd_launch;
 mod cmd_maneuver;
 mod cmd_simulate;
@@ -24,6 +25,8 @@ enum Command {
     Simulate(cmd_simulate::Args),
     /// Run the experiment through the five processes of the pipeline (iceoryx2).
     Launch(cmd_launch::Args),
+    /// Measure the latency of the real five-process pipeline in real time.
+    Bench(cmd_bench::Args),
 }
 
 fn main() -> ExitCode {
@@ -32,5 +35,6 @@ fn main() -> ExitCode {
         Command::Maneuver(args) => cmd_maneuver::run(args),
         Command::Simulate(args) => cmd_simulate::run(args),
         Command::Launch(args) => cmd_launch::run(args),
+        Command::Bench(args) => cmd_bench::run(args),
     }
 }
