@@ -1,7 +1,7 @@
 //! Helpers of the process-level tests: locate the release binaries, give each
 //! run its own iceoryx2 prefix and output folder, bound every wait, and kill
 //! whatever a test started.
-#![allow(dead_code)]
+#![allow(missing_docs)]
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
