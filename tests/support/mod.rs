@@ -50,6 +50,7 @@ pub fn write_config(dir: &Path, name: &str, text: &str) -> PathBuf {
 }
 
 /// A child process killed (SIGKILL) when dropped.
+#[derive(Debug)]
 pub struct Guard(pub Option<Child>);
 
 impl Guard {
