@@ -6,6 +6,7 @@
 
 use crate::control::ControllerConfig;
 use crate::dynamics::{PlantConfig, PlantModel};
+use crate::hardware::{MavlinkConfig, NatNetConfig};
 use crate::learning::{LearningConfig, Level, Schedule};
 use crate::maneuver::FigureEightParams;
 use crate::mocap::MocapConfig;
@@ -246,6 +247,10 @@ pub struct Config {
     pub controller: ControllerConfig,
     /// Process composition.
     pub launch: LaunchConfig,
+    /// The PX4 offboard bridge (`launch.vehicle = "mavlink-bridge"`).
+    pub mavlink: MavlinkConfig,
+    /// The NatNet motion-capture source (`launch.mocap_source = "natnet"`).
+    pub natnet: NatNetConfig,
 }
 
 impl Config {
@@ -276,6 +281,8 @@ impl Config {
         self.mocap.validate()?;
         self.observer.validate()?;
         self.controller.validate()?;
+        self.mavlink.validate()?;
+        self.natnet.validate()?;
         check_range(
             "launch.max_duration_s",
             self.launch.max_duration_s,

@@ -278,6 +278,9 @@ pub struct Learner {
     level: usize,
     updates_at_level: u32,
     acc: PeriodAccumulator,
+    /// The period before `acc`: in real time the first samples of the next
+    /// period may arrive before the boundary of this one is processed.
+    previous: PeriodAccumulator,
     measured: Vec<Spectrum>,
     peak: f64,
     sum_sq: f64,
@@ -310,6 +313,7 @@ impl Learner {
             level: 0,
             updates_at_level: 0,
             acc: PeriodAccumulator::default(),
+            previous: PeriodAccumulator::default(),
             measured: Vec::new(),
             peak: 0.0,
             sum_sq: 0.0,
@@ -338,7 +342,7 @@ impl Learner {
     /// Accepts the controller's record of one tick.
     pub fn on_sample(&mut self, s: &SetpointSample) {
         if self.acc.period != Some(s.period_index) {
-            self.acc = PeriodAccumulator {
+            let next = PeriodAccumulator {
                 period: Some(s.period_index),
                 iteration: s.correction_iteration,
                 lambda: s.lambda,
@@ -347,6 +351,7 @@ impl Learner {
                 invalid: 0,
                 errors: Vec::with_capacity(self.acc.errors.capacity()),
             };
+            self.previous = std::mem::replace(&mut self.acc, next);
         }
         if s.correction_iteration != self.iteration || s.correction_iteration != self.acc.iteration
         {
@@ -383,9 +388,14 @@ impl Learner {
     pub fn on_period_end(&mut self, b: &PeriodBoundary) -> Verdict {
         let mut status = self.status(b.ended_period, b.boundary_time_s);
         status.header.tick = b.header.tick;
-        let ours = self.acc.period == Some(b.ended_period)
-            && !self.acc.foreign
-            && self.acc.iteration == self.iteration;
+        let acc = if self.acc.period == Some(b.ended_period) {
+            std::mem::take(&mut self.acc)
+        } else if self.previous.period == Some(b.ended_period) {
+            std::mem::take(&mut self.previous)
+        } else {
+            PeriodAccumulator::default()
+        };
+        let ours = acc.period == Some(b.ended_period) && !acc.foreign && acc.iteration == self.iteration;
         if self.finished || !ours {
             if self.finished {
                 status.events |= LearnerStatus::EVENT_FINISHED;
@@ -408,31 +418,31 @@ impl Learner {
             };
         }
         // Measure this period.
-        let lambda = self.acc.lambda;
+        let lambda = acc.lambda;
         let period_s = self.nominal_period / lambda;
         let expected = (period_s * self.control_rate_hz).floor() as u32;
-        let missing = self.acc.invalid + expected.saturating_sub(self.acc.received);
+        let missing = acc.invalid + expected.saturating_sub(acc.received);
         let omega0 = 2.0 * PI / period_s;
         let spectrum = if missing as f64 > self.cfg.max_missing_fraction * expected as f64 {
             None
         } else {
-            decompose(&self.acc.errors, omega0, self.cfg.harmonics).ok()
+            decompose(&acc.errors, omega0, self.cfg.harmonics).ok()
         };
         let Some(spectrum) = spectrum else {
             status.events |= LearnerStatus::EVENT_DISCARDED;
-            status.samples_used = self.acc.errors.len() as u32;
+            status.samples_used = acc.errors.len() as u32;
             status.samples_missing = missing;
             return Verdict {
                 status,
                 correction: None,
             };
         };
-        for (_, e) in &self.acc.errors {
+        for (_, e) in &acc.errors {
             let n = e.norm();
             self.peak = self.peak.max(n);
             self.sum_sq += n * n;
         }
-        self.count += self.acc.errors.len() as u32;
+        self.count += acc.errors.len() as u32;
         self.missing += missing;
         self.measured.push(spectrum);
         if self.measured.len() < self.cfg.measure_periods as usize {

@@ -23,6 +23,7 @@ pub mod control;
 pub mod dynamics;
 pub mod experiment;
 pub mod fourier;
+pub mod hardware;
 pub mod learning;
 pub mod maneuver;
 pub mod math;

@@ -313,3 +313,63 @@ impl Default for LearnerStatus {
         }
     }
 }
+
+/// The state of the link to a real vehicle (published by `mavlink-bridge` on
+/// `vehicle/link`, at every state change and at least at 10 Hz).
+///
+/// Counters count from the bridge's start. Attitude and rates are the vehicle's
+/// own report converted to the project's frames (world z up, body FLU).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quad_ilc::VehicleLink.v1")]
+pub struct VehicleLink {
+    /// Header; `time_s` is the time since the bridge started, s.
+    pub header: Header,
+    /// Heartbeats received from the vehicle (its system and component id only).
+    pub heartbeats: u64,
+    /// Controller commands received.
+    pub commands_received: u64,
+    /// `SET_ATTITUDE_TARGET` setpoints sent.
+    pub setpoints_sent: u64,
+    /// Messages ignored because of their sender's system or component id.
+    pub ignored_messages: u64,
+    /// Times the bridge entered its failsafe (stale commands).
+    pub failsafe_count: u64,
+    /// Time since the last vehicle heartbeat, s; −1 before the first.
+    pub heartbeat_age_s: f64,
+    /// Age of the latest controller command, s; −1 before the first.
+    pub command_age_s: f64,
+    /// Attitude reported by the vehicle, body to world, `[w, x, y, z]`.
+    pub attitude: [f64; 4],
+    /// Body rates reported by the vehicle, rad/s (FLU).
+    pub body_rates: [f64; 3],
+    /// PX4 custom mode of the last heartbeat (main mode in bits 16–23, sub mode in 24–31).
+    pub custom_mode: u32,
+    /// MAVLink base-mode flags of the last heartbeat.
+    pub base_mode: u32,
+    /// `MAV_STATE` of the last heartbeat.
+    pub system_status: u32,
+    /// 1 if the vehicle reports itself armed.
+    pub armed: u32,
+    /// 1 if the vehicle reports PX4's OFFBOARD mode.
+    pub offboard: u32,
+    /// What the bridge is doing: one of [`VehicleLink::STATE_WAITING`] and friends.
+    pub state: u32,
+    /// Command id of the last `COMMAND_ACK` received (0: none).
+    pub last_ack_command: u32,
+    /// `MAV_RESULT` of the last `COMMAND_ACK` received.
+    pub last_ack_result: u32,
+}
+
+impl VehicleLink {
+    /// Waiting for the vehicle's first heartbeat.
+    pub const STATE_WAITING: u32 = 0;
+    /// Link up, no fresh controller command: nothing streamed.
+    pub const STATE_IDLE: u32 = 1;
+    /// Streaming setpoints from fresh controller commands.
+    pub const STATE_STREAMING: u32 = 2;
+    /// Commands went stale: streaming stopped, safe mode commanded.
+    pub const STATE_FAILSAFE: u32 = 3;
+    /// The vehicle's heartbeat was lost: the bridge stops (exit status 3).
+    pub const STATE_LINK_LOST: u32 = 4;
+}

@@ -14,6 +14,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+pub mod latency;
+pub use latency::LatencyLog;
+
 /// Topic names (the iceoryx2 service is `"{prefix}/{topic}"`).
 pub mod topics {
     /// `VehicleState` from the vehicle process.
@@ -72,6 +75,26 @@ pub struct CommonArgs {
     /// Give up if the pipeline is not connected after this many seconds.
     #[arg(long, default_value_t = 20.0)]
     pub connect_timeout_s: f64,
+    /// Before blocking, poll the inputs for up to this long, µs (latency
+    /// benchmarks; burns a core while spinning). 0: purely event driven.
+    #[arg(long, default_value_t = 0)]
+    pub spin_us: u64,
+    /// Keep per-sample receive/publish times and write them to this CSV file
+    /// at shutdown (see [`LatencyLog`]; used by `quad-ilc bench`).
+    #[arg(long)]
+    pub latency_log: Option<PathBuf>,
+}
+
+impl CommonArgs {
+    /// The spin of the main waiter (`--spin-us`).
+    pub fn spin(&self) -> Duration {
+        Duration::from_micros(self.spin_us)
+    }
+
+    /// The latency log asked for by `--latency-log` (inert without it).
+    pub fn latency_log(&self) -> LatencyLog {
+        LatencyLog::new(self.latency_log.clone())
+    }
 }
 
 fn parse_clock(s: &str) -> Result<ClockMode, String> {

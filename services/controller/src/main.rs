@@ -84,6 +84,8 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
     )?;
     let reactor = transport.reactor()?;
     let mut waiter = reactor.waiter();
+    waiter.set_spin(args.common.spin());
+    let mut latency = args.common.latency_log();
     let est_key = waiter.attach_with_deadline(&estimates, secs(cfg.launch.stale_timeout_s))?;
     waiter.attach(&corrections)?;
     let status_reactor = transport.reactor()?;
@@ -105,6 +107,7 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
             while statuses.try_recv()?.is_some() {}
         }
         while let Some(est) = estimates.try_recv()? {
+            let received = mono_ns();
             stale_reported = false;
             if let Some(boundary) = stage.begin_tick(&est) {
                 let mut b = boundary;
@@ -129,6 +132,7 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
             sp.header.publish_mono_ns = now;
             setpoints.send(&sp)?;
             commands.send(&cmd)?;
+            latency.record(&est.header, received, now);
         }
     }
 }

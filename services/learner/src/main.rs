@@ -65,6 +65,8 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
     )?;
     let reactor = transport.reactor()?;
     let mut waiter = reactor.waiter();
+    waiter.set_spin(args.common.spin());
+    let mut latency = args.common.latency_log();
     waiter.attach(&setpoints)?;
     waiter.attach(&periods)?;
     tracing::info!(harmonics = cfg.learning.harmonics, "learner running");
@@ -74,6 +76,7 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
         }
         drain(&mut learner, &setpoints)?;
         while let Some(b) = periods.try_recv()? {
+            let received = mono_ns();
             // Every sample of the ended period was sent before its boundary.
             drain(&mut learner, &setpoints)?;
             let verdict = learner.on_period_end(&b);
@@ -102,6 +105,7 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
                 );
             }
             statuses.send(&status)?;
+            latency.record(&b.header, received, now);
         }
     }
 }

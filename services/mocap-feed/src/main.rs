@@ -59,18 +59,22 @@ fn run_sim(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<(
     wait_for_subscribers(&[(&out, 1)], secs(args.common.connect_timeout_s))?;
     let reactor = transport.reactor()?;
     let mut waiter = reactor.waiter();
+    waiter.set_spin(args.common.spin());
     waiter.attach(&truth)?;
+    let mut latency = args.common.latency_log();
     tracing::info!("mocap-feed running (source sim)");
     loop {
         if waiter.wait(Duration::from_secs(1))?.shutdown() {
             return Ok(());
         }
         while let Some(state) = truth.try_recv()? {
+            let received = mono_ns();
             let mut sample = mocap.on_truth(&state);
             let now = mono_ns();
             sample.header.origin_mono_ns = now;
             sample.header.publish_mono_ns = now;
             out.send(&sample)?;
+            latency.record(&state.header, received, now);
         }
     }
 }

@@ -45,6 +45,8 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
     wait_for_subscribers(&[(&out, 1)], secs(args.common.connect_timeout_s))?;
     let reactor = transport.reactor()?;
     let mut waiter = reactor.waiter();
+    waiter.set_spin(args.common.spin());
+    let mut latency = args.common.latency_log();
     let mocap_key = waiter.attach_with_deadline(&mocap, secs(cfg.launch.stale_timeout_s))?;
     waiter.attach(&commands)?;
     tracing::info!("observer running");
@@ -67,6 +69,7 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
         // The command of the previous tick is the model input of this one.
         drain_commands(&commands, &mut observer, &mut last_command_tick)?;
         while let Some(sample) = mocap.try_recv()? {
+            let received = mono_ns();
             stale_reported = false;
             // Lockstep: the command of tick k−1 comes from another process than
             // the mocap sample of tick k, and may arrive after it; wait for it
@@ -95,7 +98,8 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
                 publish(&out, observer.on_mocap(&blank))?;
                 continue;
             }
-            publish(&out, observer.on_mocap(&sample))?;
+            let published = publish(&out, observer.on_mocap(&sample))?;
+            latency.record(&sample.header, received, published);
         }
     }
 }
@@ -117,8 +121,8 @@ fn drain_commands(
 fn publish(
     out: &quad_ilc_transport::Publisher<StateEstimate>,
     mut est: StateEstimate,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<u64> {
     est.header.publish_mono_ns = mono_ns();
     out.send(&est)?;
-    Ok(())
+    Ok(est.header.publish_mono_ns)
 }

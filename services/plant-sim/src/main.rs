@@ -90,6 +90,8 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
     wait_for_subscribers(&[(&state_pub, 1)], secs(args.common.connect_timeout_s))?;
     let reactor = transport.reactor()?;
     let mut waiter = reactor.waiter();
+    waiter.set_spin(args.common.spin());
+    let mut latency = args.common.latency_log();
     waiter.attach(&commands)?;
     let interval = match clock {
         ClockMode::RealTime => Some(waiter.interval(secs(dt))?),
@@ -141,6 +143,7 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
                         return Ok(());
                     }
                     while let Some(c) = commands.try_recv()? {
+                        latency.record(&c.header, mono_ns(), 0);
                         if msg::all_finite(&c.body_rates) && c.thrust_mps2.is_finite() {
                             if in_failsafe {
                                 tracing::warn!(tick, "commands are back; leaving failsafe");

@@ -133,6 +133,12 @@ fn child_specs(
     Ok(specs)
 }
 
+/// Every process has its iceoryx2 node up and the learner publishes its status.
+fn all_connected(prefix: &str, roles: &[String], statuses: &quad_ilc_transport::Subscriber<LearnerStatus>) -> anyhow::Result<bool> {
+    let alive = quad_ilc_transport::alive_nodes(prefix)?;
+    Ok(statuses.publisher_count() >= 1 && roles.iter().all(|r| alive.iter().any(|a| a == r)))
+}
+
 fn launch(args: &Args, cfg: &quad_ilc::config::Config, prefix: &str) -> anyhow::Result<Outcome> {
     let logs = args.out.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
@@ -154,6 +160,7 @@ fn launch(args: &Args, cfg: &quad_ilc::config::Config, prefix: &str) -> anyhow::
             .context("installing the Ctrl-C handler")?;
     }
     let specs = child_specs(args, cfg, prefix, &logs)?;
+    let roles: Vec<String> = specs.iter().map(|s| s.name.clone()).collect();
     eprintln!(
         "launching {} processes (prefix {prefix}, clock {:?}); logs in {}",
         specs.len(),

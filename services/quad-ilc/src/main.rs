@@ -4,6 +4,7 @@ mod cmd_bench;
 mod cmd_launch;
 mod cmd_maneuver;
 mod cmd_simulate;
+mod plot;
 mod supervisor;
 
 use clap::{Parser, Subcommand};

@@ -79,3 +79,26 @@ pub fn cleanup_stale(prefix: &str) -> Result<CleanupReport> {
     }
     Ok(report)
 }
+
+/// Process names (the part after `"{prefix}/"`) of the live nodes of `prefix`.
+///
+/// The launcher uses it to tell when every process of a run is up.
+pub fn alive_nodes(prefix: &str) -> Result<Vec<String>> {
+    let node_prefix = format!("{prefix}/");
+    let mut names = Vec::new();
+    Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Alive(view) = state {
+            if let Some(details) = view.details() {
+                if let Some(name) = details.name().as_str().strip_prefix(&node_prefix) {
+                    names.push(name.to_owned());
+                }
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| TransportError::Cleanup {
+        detail: format!("cannot list the iceoryx2 nodes: {e:?}"),
+    })?;
+    names.sort();
+    Ok(names)
+}

@@ -52,7 +52,7 @@ mod signal;
 mod transport;
 mod waiter;
 
-pub use cleanup::{cleanup_stale, CleanupReport};
+pub use cleanup::{alive_nodes, cleanup_stale, CleanupReport};
 pub use error::{Result, TransportError};
 pub use port::{Message, Publisher, Subscriber};
 pub use signal::shutdown_requested;

@@ -1,0 +1,522 @@
+//! The paper's figures, regenerated from a run, as SVG and PNG.
+//!
+//! - `fig3_horizontal_plane`: Fig. 3 — nominal p* (black dotted), the set point
+//!   p̂ after convergence (blue dashed), the vehicle path of the first iteration
+//!   (thick red) and after convergence (thin blue), horizontal plane.
+//! - `fig4_coefficient_norms` (fixed speed) or `fig5_coefficient_norms` (ramp):
+//!   Fig. 4/5 — ‖E(kΩ0)‖ per harmonic k against the iteration, log scale, one
+//!   line per k, the changes of λ marked.
+//! - `tracking_error`: ‖p − p*‖ over one period, first iteration against last.
+//!
+//! Text is drawn with the DejaVu Sans font embedded in the binary
+//! (`assets/fonts/`), registered with plotters at run time: no system font is
+//! needed to build or to run. "Vehicle path" is the observer's position, the
+//! measurement the learner works on (as in the paper).
+
+use super::{Collector, MeasuredPeriod, RunInfo};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+use quad_ilc::config::ScheduleKind;
+use quad_ilc::maneuver::FigureEight;
+use quad_ilc_recorder::json::tracking_error;
+use std::error::Error;
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+const FONT: &[u8] = include_bytes!("../../../../assets/fonts/DejaVuSans.ttf");
+/// Font family the embedded font is registered under.
+pub const FAMILY: &str = "sans-serif";
+
+/// Pixel size of every figure (the SVG has the same size in user units).
+pub const SIZE: (u32, u32) = (1200, 760);
+
+/// Registers the embedded font (once per process).
+pub fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        if plotters::style::register_font(FAMILY, FontStyle::Normal, FONT).is_err() {
+            tracing::warn!("the embedded font could not be loaded; figures will lack text");
+        }
+    });
+}
+
+type DrawResult = Result<(), Box<dyn Error>>;
+
+/// The data of one figure.
+enum Figure<'a> {
+    Plane {
+        title: String,
+        nominal: Vec<(f64, f64)>,
+        setpoint: Option<(String, Vec<(f64, f64)>)>,
+        first: Option<(String, Vec<(f64, f64)>)>,
+        last: Option<(String, Vec<(f64, f64)>)>,
+    },
+    Norms {
+        title: String,
+        /// (iteration, λ, norms per k, cm).
+        rows: Vec<(f64, f64, &'a [f64])>,
+    },
+    Error {
+        title: String,
+        series: Vec<(String, RGBColor, u32, Vec<(f64, f64)>)>,
+    },
+}
+
+const BLUE_: RGBColor = RGBColor(31, 84, 190);
+const RED_: RGBColor = RGBColor(214, 39, 40);
+const GREY: RGBColor = RGBColor(120, 120, 120);
+
+/// Distinct colours for the harmonics k = 0, 1, 2, … (tab10, then darker tones).
+const PALETTE: [RGBColor; 16] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(90, 90, 90),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+    RGBColor(0, 0, 0),
+    RGBColor(0, 70, 140),
+    RGBColor(160, 70, 0),
+    RGBColor(0, 110, 50),
+    RGBColor(120, 0, 60),
+    RGBColor(80, 60, 160),
+];
+
+fn font(size: u32) -> TextStyle<'static> {
+    TextStyle::from((FAMILY, size).into_font()).color(&BLACK)
+}
+
+fn draw<DB>(fig: &Figure<'_>, root: &DrawingArea<DB, Shift>) -> DrawResult
+where
+    DB: DrawingBackend,
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    match fig {
+        Figure::Plane {
+            title,
+            nominal,
+            setpoint,
+            first,
+            last,
+        } => draw_plane(root, title, nominal, setpoint, first, last),
+        Figure::Norms { title, rows } => draw_norms(root, title, rows),
+        Figure::Error { title, series } => draw_error(root, title, series),
+    }
+}
+
+fn bounds<'a>(sets: impl Iterator<Item = &'a [(f64, f64)]>) -> (f64, f64, f64, f64) {
+    let mut b = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for s in sets {
+        for &(x, y) in s {
+            if x.is_finite() && y.is_finite() {
+                b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
+            }
+        }
+    }
+    if !b.0.is_finite() {
+        return (-1.0, 1.0, -1.0, 1.0);
+    }
+    b
+}
+
+fn draw_plane<DB>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    nominal: &[(f64, f64)],
+    setpoint: &Option<(String, Vec<(f64, f64)>)>,
+    first: &Option<(String, Vec<(f64, f64)>)>,
+    last: &Option<(String, Vec<(f64, f64)>)>,
+) -> DrawResult
+where
+    DB: DrawingBackend,
+    DB::ErrorType: 'static,
+{
+    let sets = [Some(nominal), setpoint.as_ref().map(|s| s.1.as_slice())]
+        .into_iter()
+        .chain([first, last].iter().map(|s| s.as_ref().map(|s| s.1.as_slice())))
+        .flatten();
+    let (x0, x1, y0, y1) = bounds(sets);
+    // Equal scales on both axes; room at the top for the legend.
+    let (w, h) = root.dim_in_pixel();
+    let (plot_w, plot_h) = (w as f64 - 130.0, h as f64 - 160.0);
+    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    let mut half_x = (x1 - x0) / 2.0 * 1.06 + 0.1;
+    let mut half_y = (y1 - y0) / 2.0 * 1.06 + 0.1;
+    half_y += 0.45 * half_y.max(0.5);
+    if half_x / half_y < plot_w / plot_h {
+        half_x = half_y * plot_w / plot_h;
+    } else {
+        half_y = half_x * plot_h / plot_w;
+    }
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, font(30))
+        .margin(20)
+        .x_label_area_size(60)
+        .y_label_area_size(80)
+        .build_cartesian_2d(cx - half_x..cx + half_x, cy - half_y..cy + half_y)?;
+    chart
+        .configure_mesh()
+        .x_desc("p₁ (m)")
+        .y_desc("p₂ (m)")
+        .label_style(font(20))
+        .axis_desc_style(font(24))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    chart
+        .draw_series(DottedLineSeries::new(
+            nominal.iter().copied(),
+            0,
+            9,
+            |c| Circle::new(c, 2, BLACK.filled()),
+        ))?
+        .label("nominal p*")
+        .legend(|(x, y)| {
+            EmptyElement::at((x, y))
+                + Circle::new((0, 0), 2, BLACK.filled())
+                + Circle::new((9, 0), 2, BLACK.filled())
+                + Circle::new((18, 0), 2, BLACK.filled())
+        });
+    if let Some((label, points)) = setpoint {
+        chart
+            .draw_series(DashedLineSeries::new(
+                points.iter().copied(),
+                12,
+                8,
+                BLUE_.stroke_width(2),
+            ))?
+            .label(label.as_str())
+            .legend(|(x, y)| {
+                PathElement::new(vec![(x, y), (x + 9, y)], BLUE_.stroke_width(2))
+                    + PathElement::new(vec![(x + 14, y), (x + 20, y)], BLUE_.stroke_width(2))
+            });
+    }
+    if let Some((label, points)) = first {
+        chart
+            .draw_series(LineSeries::new(points.iter().copied(), RED_.stroke_width(4)))?
+            .label(label.as_str())
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED_.stroke_width(4)));
+    }
+    if let Some((label, points)) = last {
+        chart
+            .draw_series(LineSeries::new(points.iter().copied(), BLUE_.stroke_width(1)))?
+            .label(label.as_str())
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE_.stroke_width(1)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperMiddle)
+        .background_style(WHITE.mix(0.9))
+        .border_style(GREY)
+        .label_font(font(20))
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+fn log_label(v: f64) -> String {
+    if v >= 1.0 {
+        format!("{v:.0}")
+    } else {
+        let s = format!("{v:.4}");
+        s.trim_end_matches('0').to_string()
+    }
+}
+
+fn log_range(values: impl Iterator<Item = f64>, floor: f64) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for v in values.filter(|v| v.is_finite() && *v > 0.0) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if hi <= 0.0 {
+        return (floor, 1.0);
+    }
+    let lo = 10f64.powf(lo.max(floor).log10().floor());
+    let hi = 10f64.powf((hi * 1.2).log10().ceil());
+    (lo, hi.max(lo * 10.0))
+}
+
+fn draw_norms<DB>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    rows: &[(f64, f64, &[f64])],
+) -> DrawResult
+where
+    DB: DrawingBackend,
+    DB::ErrorType: 'static,
+{
+    let harmonics = rows.iter().map(|r| r.2.len()).max().unwrap_or(0);
+    let (lo, hi) = log_range(rows.iter().flat_map(|r| r.2.iter().copied()), 1e-3);
+    let x_max = rows.last().map_or(1.0, |r| r.0.max(1.0));
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, font(30))
+        .margin(20)
+        .x_label_area_size(60)
+        .y_label_area_size(90)
+        .build_cartesian_2d(-0.5..x_max + 0.5, (lo..hi).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_desc("iteration")
+        .y_desc("‖E(kΩ₀)‖ (cm)")
+        .label_style(font(20))
+        .axis_desc_style(font(24))
+        .y_label_formatter(&|v| log_label(*v))
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    // Changes of λ: a dashed vertical line where the first iteration at the new speed is.
+    for pair in rows.windows(2) {
+        if (pair[1].1 - pair[0].1).abs() > 1e-9 {
+            let x = pair[1].0 - 0.5;
+            chart.draw_series(DashedLineSeries::new(
+                [(x, lo), (x, hi)],
+                8,
+                6,
+                GREY.stroke_width(1),
+            ))?;
+            chart.draw_series(std::iter::once(Text::new(
+                format!("λ = {:.2}", pair[1].1),
+                (x + 0.15, hi / 1.6),
+                font(17),
+            )))?;
+        }
+    }
+    if let Some(first) = rows.first() {
+        chart.draw_series(std::iter::once(Text::new(
+            format!("λ = {:.2}", first.1),
+            (-0.35, hi / 1.6),
+            font(17),
+        )))?;
+    }
+    let floor = lo * 1.0001;
+    for k in 0..harmonics {
+        let color = PALETTE[k % PALETTE.len()];
+        let points: Vec<(f64, f64)> = rows
+            .iter()
+            .filter_map(|r| r.2.get(k).map(|v| (r.0, v.max(floor))))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(points.iter().copied(), color.stroke_width(2)))?
+            .label(format!("k = {k}"))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
+        chart.draw_series(
+            points
+                .iter()
+                .map(|&p| Circle::new(p, 3, color.filled())),
+        )?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.9))
+        .border_style(GREY)
+        .label_font(font(18))
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+fn draw_error<DB>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    series: &[(String, RGBColor, u32, Vec<(f64, f64)>)],
+) -> DrawResult
+where
+    DB: DrawingBackend,
+    DB::ErrorType: 'static,
+{
+    let (lo, hi) = log_range(
+        series.iter().flat_map(|s| s.3.iter().map(|p| p.1)),
+        1e-2,
+    );
+    let x_max = series
+        .iter()
+        .flat_map(|s| s.3.iter().map(|p| p.0))
+        .fold(0.1f64, f64::max);
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, font(30))
+        .margin(20)
+        .x_label_area_size(60)
+        .y_label_area_size(90)
+        .build_cartesian_2d(0.0..x_max, (lo..hi).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_desc("time in period (s)")
+        .y_desc("‖p − p*‖ (cm)")
+        .label_style(font(20))
+        .axis_desc_style(font(24))
+        .y_label_formatter(&|v| log_label(*v))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    let floor = lo * 1.0001;
+    for (label, color, width, points) in series {
+        let (color, width) = (*color, *width);
+        chart
+            .draw_series(LineSeries::new(
+                points.iter().map(|&(x, y)| (x, y.max(floor))),
+                color.stroke_width(width),
+            ))?
+            .label(label.as_str())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(width))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.9))
+        .border_style(GREY)
+        .label_font(font(20))
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+fn save(fig: &Figure<'_>, dir: &Path, stem: &str) -> anyhow::Result<Vec<PathBuf>> {
+    let svg = dir.join(format!("{stem}.svg"));
+    let png = dir.join(format!("{stem}.png"));
+    {
+        let root = SVGBackend::new(&svg, SIZE).into_drawing_area();
+        draw(fig, &root).map_err(|e| anyhow::anyhow!("{}: {e}", svg.display()))?;
+    }
+    {
+        let root = BitMapBackend::new(&png, SIZE).into_drawing_area();
+        draw(fig, &root).map_err(|e| anyhow::anyhow!("{}: {e}", png.display()))?;
+    }
+    Ok(vec![svg, png])
+}
+
+fn xy(points: impl Iterator<Item = [f64; 3]>) -> Vec<(f64, f64)> {
+    points.map(|p| (p[0], p[1])).collect()
+}
+
+fn describe(p: &MeasuredPeriod) -> String {
+    format!("iteration {} (λ = {:.2})", p.iteration, p.lambda)
+}
+
+/// Stem of the coefficient-norm figure: Fig. 4 at one speed, Fig. 5 over a ramp.
+pub fn norms_stem(info: &RunInfo<'_>) -> &'static str {
+    match info.cfg.experiment.schedule {
+        ScheduleKind::Fixed => "fig4_coefficient_norms",
+        ScheduleKind::Ramp => "fig5_coefficient_norms",
+    }
+}
+
+/// Draws every figure into `dir` (created if missing); returns the files.
+pub fn write_all(
+    dir: &Path,
+    info: &RunInfo<'_>,
+    c: &Collector,
+    maneuver: &FigureEight,
+) -> anyhow::Result<Vec<PathBuf>> {
+    register_font();
+    std::fs::create_dir_all(dir)?;
+    let mut files = Vec::new();
+
+    let period = maneuver.period();
+    let nominal: Vec<(f64, f64)> = (0..=600)
+        .map(|i| {
+            let p = maneuver.sample(period * i as f64 / 600.0).position;
+            (p.x, p.y)
+        })
+        .collect();
+    let last_distinct = c
+        .last
+        .as_ref()
+        .filter(|l| c.first.as_ref().is_none_or(|f| f.iteration != l.iteration));
+    let lambda_text = match (&c.first, &c.last) {
+        (Some(f), Some(l)) if (f.lambda - l.lambda).abs() > 1e-9 => {
+            format!("λ {:.2} → {:.2}, T = {:.2} s at the end", f.lambda, l.lambda, l.period_s)
+        }
+        (_, Some(l)) => format!("λ = {:.2}, T = {:.2} s", l.lambda, l.period_s),
+        _ => "no iteration measured".to_string(),
+    };
+    let plane = Figure::Plane {
+        title: format!("Fig. 3 — horizontal plane ({lambda_text})"),
+        nominal,
+        setpoint: last_distinct.map(|l| {
+            (
+                format!("set point p̂, {}", describe(l)),
+                xy(l.samples.iter().map(|s| s.setpoint_position)),
+            )
+        }),
+        first: c.first.as_ref().map(|f| {
+            (
+                format!("vehicle, {}", describe(f)),
+                xy(f.samples.iter().map(|s| s.measured_position)),
+            )
+        }),
+        last: last_distinct.map(|l| {
+            (
+                format!("vehicle, {}", describe(l)),
+                xy(l.samples.iter().map(|s| s.measured_position)),
+            )
+        }),
+    };
+    files.extend(save(&plane, dir, "fig3_horizontal_plane")?);
+
+    let cm: Vec<Vec<f64>> = c
+        .records
+        .iter()
+        .map(|r| r.coefficient_norms_m.iter().map(|v| v * 100.0).collect())
+        .collect();
+    let rows: Vec<(f64, f64, &[f64])> = c
+        .records
+        .iter()
+        .zip(&cm)
+        .map(|(r, n)| (r.index as f64, r.lambda, n.as_slice()))
+        .collect();
+    let which = match info.cfg.experiment.schedule {
+        ScheduleKind::Fixed => "Fig. 4",
+        ScheduleKind::Ramp => "Fig. 5",
+    };
+    let norms = Figure::Norms {
+        title: format!("{which} — error coefficient norms per harmonic k"),
+        rows,
+    };
+    files.extend(save(&norms, dir, norms_stem(info))?);
+
+    let error_series = |p: &MeasuredPeriod, color: RGBColor, width: u32| {
+        let points: Vec<(f64, f64)> = p
+            .samples
+            .iter()
+            .filter(|s| s.measured_valid == 1)
+            .map(|s| {
+                let e = tracking_error(s);
+                (
+                    s.time_in_period_s,
+                    100.0 * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt(),
+                )
+            })
+            .collect();
+        (
+            format!(
+                "{}: peak {:.1} cm",
+                describe(p),
+                100.0 * p.peak_error_m
+            ),
+            color,
+            width,
+            points,
+        )
+    };
+    let mut series = Vec::new();
+    if let Some(f) = &c.first {
+        series.push(error_series(f, RED_, 3));
+    }
+    if let Some(l) = last_distinct {
+        series.push(error_series(l, BLUE_, 2));
+    }
+    let error = Figure::Error {
+        title: "Tracking error over one period, first iteration against last".into(),
+        series,
+    };
+    files.extend(save(&error, dir, "tracking_error")?);
+    Ok(files)
+}

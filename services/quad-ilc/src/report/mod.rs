@@ -1,0 +1,222 @@
+//! What a run leaves in its output folder besides `summary.json`.
+//!
+//! ```text
+//! OUT/
+//!   summary.json          the measured iterations (unchanged format)
+//!   report.md             the run's numbers beside the paper's (markdown)
+//!   corrections.toml      the learnt correction (start another run with --corrections)
+//!   recording.mcap        every sample, Foxglove schemas (quad_ilc_recorder::mcap_out)
+//!   csv/*.csv             the same, one CSV per stream (quad_ilc_recorder::csv_out)
+//!   figures/*.svg|png     Fig. 3, Fig. 4/5 and the tracking error of one period
+//!   logs/                 (launch) one log per process
+//! ```
+//!
+//! A [`Collector`] keeps what the figures and the report need while the run
+//! goes (`simulate`, as a [`Monitor`]) or while its recording is replayed
+//! (`launch`); [`write_outputs`] then writes figures, report and corrections.
+
+pub mod figures;
+pub mod markdown;
+pub mod progress;
+pub mod recorder_process;
+
+use anyhow::Context;
+use quad_ilc::config::Config;
+use quad_ilc::experiment::{Monitor, TickRecord};
+use quad_ilc::fourier::Spectrum;
+use quad_ilc::learning::{correction_sample, IterationRecord};
+use quad_ilc::maneuver::FigureEight;
+use quad_ilc::msg::{Correction, LearnerStatus, SetpointSample};
+use quad_ilc_recorder::corrections::{self, CorrectionsFile};
+use quad_ilc_recorder::{Recorded, RecordingSummary};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The set-point samples of one measured period.
+#[derive(Debug, Clone)]
+pub struct MeasuredPeriod {
+    /// Iteration measured.
+    pub iteration: u64,
+    /// Speed factor λ.
+    pub lambda: f64,
+    /// Period T/λ, s.
+    pub period_s: f64,
+    /// Peak error reported by the learner, m.
+    pub peak_error_m: f64,
+    /// The controller's record of every tick of the period.
+    pub samples: Vec<SetpointSample>,
+}
+
+/// What the figures and the report need from a run.
+#[derive(Debug, Default)]
+pub struct Collector {
+    /// Measured iterations, as in `summary.json`.
+    pub records: Vec<IterationRecord>,
+    /// The first measured period (iteration 0).
+    pub first: Option<MeasuredPeriod>,
+    /// The last measured period.
+    pub last: Option<MeasuredPeriod>,
+    /// The last correction published.
+    pub last_correction: Option<Correction>,
+    /// Periods whose verdict has not arrived yet.
+    open: BTreeMap<u64, Vec<SetpointSample>>,
+    /// True once the learner reported the schedule complete.
+    pub finished: bool,
+}
+
+impl Collector {
+    /// Takes one set-point sample.
+    pub fn on_setpoint(&mut self, s: &SetpointSample) {
+        if !self.finished {
+            self.open.entry(s.period_index).or_default().push(*s);
+        }
+    }
+
+    /// Takes one learner verdict.
+    pub fn on_status(&mut self, s: &LearnerStatus) {
+        if self.finished {
+            return;
+        }
+        let samples = self.open.remove(&s.period_index).unwrap_or_default();
+        self.open.retain(|&p, _| p > s.period_index);
+        if s.events & LearnerStatus::EVENT_MEASURED != 0 {
+            let record = IterationRecord::from_status(s);
+            let period = MeasuredPeriod {
+                iteration: s.iteration,
+                lambda: s.lambda,
+                period_s: s.period_s,
+                peak_error_m: s.peak_error_m,
+                samples,
+            };
+            if self.first.is_none() {
+                self.first = Some(period.clone());
+            }
+            self.last = Some(period);
+            self.records.push(record);
+        }
+        if s.events & LearnerStatus::EVENT_FINISHED != 0 {
+            self.finished = true;
+            self.open.clear();
+        }
+    }
+
+    /// Takes one correction.
+    pub fn on_correction(&mut self, c: &Correction) {
+        if !self.finished {
+            self.last_correction = Some(*c);
+        }
+    }
+
+    /// Takes one replayed sample.
+    pub fn on_recorded(&mut self, r: &Recorded) {
+        match r {
+            Recorded::Setpoint(s) => self.on_setpoint(s),
+            Recorded::Status(s) => self.on_status(s),
+            Recorded::Correction(c) => self.on_correction(c),
+            _ => {}
+        }
+    }
+}
+
+impl Monitor for Collector {
+    fn on_tick(&mut self, t: &TickRecord<'_>) {
+        self.on_setpoint(t.setpoint);
+    }
+    fn on_status(&mut self, s: &LearnerStatus) {
+        Collector::on_status(self, s);
+    }
+    fn on_correction(&mut self, c: &Correction) {
+        Collector::on_correction(self, c);
+    }
+}
+
+/// Several monitors in one.
+pub struct Tee<'a>(pub Vec<&'a mut dyn Monitor>);
+
+impl std::fmt::Debug for Tee<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Tee({} monitors)", self.0.len())
+    }
+}
+
+impl Monitor for Tee<'_> {
+    fn on_tick(&mut self, t: &TickRecord<'_>) {
+        for m in &mut self.0 {
+            m.on_tick(t);
+        }
+    }
+    fn on_status(&mut self, s: &LearnerStatus) {
+        for m in &mut self.0 {
+            m.on_status(s);
+        }
+    }
+    fn on_correction(&mut self, c: &Correction) {
+        for m in &mut self.0 {
+            m.on_correction(c);
+        }
+    }
+}
+
+/// How the run was made, for the report.
+#[derive(Debug, Clone)]
+pub struct RunInfo<'a> {
+    /// The configuration.
+    pub cfg: &'a Config,
+    /// Its file.
+    pub config_path: &'a Path,
+    /// `simulate`, or `launch` and its clock.
+    pub mode: String,
+    /// The corrections file the run started from.
+    pub start_file: Option<&'a Path>,
+    /// The recording's counts, if one was made.
+    pub recording: Option<RecordingSummary>,
+    /// Whether the schedule completed.
+    pub finished: bool,
+}
+
+/// The correction in force at the end: the last one published, else the
+/// start (moved to the first λ), else none at the first λ.
+pub fn final_correction(
+    collector: &Collector,
+    start: Option<&Correction>,
+    cfg: &Config,
+    maneuver: &FigureEight,
+) -> Correction {
+    if let Some(c) = collector.last_correction.or(start.copied()) {
+        return c;
+    }
+    let lambda0 = cfg.experiment.schedule().levels[0].lambda;
+    correction_sample(
+        &Spectrum::zeros(cfg.learning.harmonics),
+        0,
+        0,
+        lambda0,
+        maneuver.period(),
+    )
+}
+
+/// Writes `figures/`, `corrections.toml` and `report.md` into `out`; returns
+/// the files written.
+pub fn write_outputs(
+    out: &Path,
+    info: &RunInfo<'_>,
+    collector: &Collector,
+    start: Option<&Correction>,
+) -> anyhow::Result<Vec<PathBuf>> {
+    let maneuver = FigureEight::design(&info.cfg.maneuver).context("maneuver")?;
+    let mut written = Vec::new();
+    let correction = final_correction(collector, start, info.cfg, &maneuver);
+    let path = out.join(corrections::FILE);
+    CorrectionsFile::new(&correction, &maneuver)
+        .save(&path)
+        .map_err(|e| anyhow::anyhow!(e))?;
+    written.push(path);
+    let figs = figures::write_all(&out.join("figures"), info, collector, &maneuver)
+        .context("drawing the figures")?;
+    let report = markdown::report(info, collector, &maneuver, &correction, &figs, out);
+    let path = out.join("report.md");
+    std::fs::write(&path, report).with_context(|| format!("cannot write {}", path.display()))?;
+    written.extend(figs);
+    written.push(path);
+    Ok(written)
+}

@@ -1,0 +1,367 @@
+//! The corrections file: a learnt correction p̄ saved so a later run can start
+//! from it (`--corrections FILE`).
+//!
+//! TOML, versioned by `format` and `version`:
+//!
+//! ```toml
+//! format = "quad-ilc corrections"
+//! version = 1
+//! generator = "quad-ilc 0.1.0"
+//! iteration = 22             # learning iteration that produced it
+//! lambda = 0.7               # speed factor λ it was learnt at
+//! period_s = 4.694…          # T/λ, s
+//! nominal_period_s = 3.286…  # T, s
+//! harmonics = 10             # Fourier order N
+//!
+//! [maneuver]                 # FigureEightParams of the maneuver
+//! length_m = 4.0
+//! …
+//!
+//! [[coefficients]]           # P̄(kΩ0), k = 0..=N, per axis x, y, z, m
+//! k = 0
+//! re = [0.0, 0.0, 0.0]
+//! im = [0.0, 0.0, 0.0]
+//! ```
+//!
+//! A file is refused, with a one-line reason, when it was made for another
+//! maneuver (parameters or period) or another harmonic count; a correction
+//! learnt at another λ is moved to the run's first λ by eq. (29)
+//! ([`quad_ilc::experiment::prepare_start`]).
+
+use quad_ilc::config::{Config, ConfigError};
+use quad_ilc::experiment::{check_corrections, prepare_start};
+use quad_ilc::maneuver::{FigureEight, FigureEightParams};
+use quad_ilc::msg::{Correction, MAX_HARMONICS};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use thiserror::Error;
+
+/// Value of the `format` key.
+pub const FORMAT: &str = "quad-ilc corrections";
+/// The version this build writes and reads.
+pub const VERSION: u32 = 1;
+/// File name of the corrections file in a run's folder.
+pub const FILE: &str = "corrections.toml";
+
+/// Why a corrections file cannot be used.
+#[derive(Debug, Error)]
+pub enum CorrectionsError {
+    /// The file cannot be read or written.
+    #[error("{path}: {message}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        message: String,
+    },
+    /// The file is not a corrections file of this version.
+    #[error("{path}: {message}")]
+    Format {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The correction was made for another experiment.
+    #[error("{path}: {message}")]
+    Mismatch {
+        /// The file.
+        path: String,
+        /// What differs.
+        message: String,
+    },
+}
+
+impl CorrectionsError {
+    /// As a configuration error, so the services exit with code 2.
+    pub fn into_config_error(self) -> ConfigError {
+        ConfigError::Invalid {
+            key: "--corrections".into(),
+            reason: self.to_string(),
+        }
+    }
+}
+
+/// One coefficient P̄(kΩ0).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Coefficient {
+    /// Harmonic k.
+    pub k: u32,
+    /// Real parts per axis, m.
+    pub re: [f64; 3],
+    /// Imaginary parts per axis, m.
+    pub im: [f64; 3],
+}
+
+/// The contents of a corrections file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CorrectionsFile {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// Always [`VERSION`].
+    pub version: u32,
+    /// What wrote it.
+    #[serde(default)]
+    pub generator: String,
+    /// Learning iteration that produced the correction (0: the start of the run).
+    pub iteration: u64,
+    /// Speed factor λ it applies at.
+    pub lambda: f64,
+    /// Period T/λ at that speed, s.
+    pub period_s: f64,
+    /// Nominal period T of the maneuver, s.
+    pub nominal_period_s: f64,
+    /// Fourier order N.
+    pub harmonics: u32,
+    /// The maneuver it was learnt on.
+    pub maneuver: FigureEightParams,
+    /// P̄(kΩ0) for k = 0..=N.
+    pub coefficients: Vec<Coefficient>,
+}
+
+impl CorrectionsFile {
+    /// The file for correction `c`, learnt on `maneuver`.
+    pub fn new(c: &Correction, maneuver: &FigureEight) -> Self {
+        let n = (c.harmonics as usize).min(MAX_HARMONICS);
+        Self {
+            format: FORMAT.into(),
+            version: VERSION,
+            generator: format!("quad-ilc {}", env!("CARGO_PKG_VERSION")),
+            iteration: c.iteration,
+            lambda: c.lambda,
+            period_s: c.period_s,
+            nominal_period_s: maneuver.period(),
+            harmonics: c.harmonics,
+            maneuver: *maneuver.params(),
+            coefficients: (0..=n)
+                .map(|k| Coefficient {
+                    k: k as u32,
+                    re: c.coefficients_re[k],
+                    im: c.coefficients_im[k],
+                })
+                .collect(),
+        }
+    }
+
+    /// The correction sample it holds.
+    pub fn correction(&self) -> Correction {
+        let mut c = Correction {
+            iteration: self.iteration,
+            lambda: self.lambda,
+            period_s: self.period_s,
+            harmonics: self.harmonics,
+            ..Correction::default()
+        };
+        for p in &self.coefficients {
+            let k = p.k as usize;
+            c.coefficients_re[k] = p.re;
+            c.coefficients_im[k] = p.im;
+        }
+        c
+    }
+
+    /// The TOML text.
+    pub fn to_toml(&self) -> String {
+        let body = toml::to_string(self).expect("a corrections file always serialises");
+        format!("# Learnt set-point correction of quad-ilc: Fourier coefficients of p̄, m.\n# Start a run from it with `--corrections FILE`.\n{body}")
+    }
+
+    /// Writes the file.
+    pub fn save(&self, path: &Path) -> Result<(), CorrectionsError> {
+        std::fs::write(path, self.to_toml()).map_err(|e| CorrectionsError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Parses TOML text; `path` names the source in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, CorrectionsError> {
+        let format_error = |message: String| CorrectionsError::Format {
+            path: path.display().to_string(),
+            message,
+        };
+        // The format and version first, so a future version is named as such.
+        #[derive(Deserialize)]
+        struct Probe {
+            format: Option<String>,
+            version: Option<u32>,
+        }
+        let probe: Probe = toml::from_str(text).map_err(|e| {
+            format_error(format!(
+                "not a corrections file: {}",
+                e.message().lines().next().unwrap_or("invalid TOML")
+            ))
+        })?;
+        if probe.format.as_deref() != Some(FORMAT) {
+            return Err(format_error(format!(
+                "not a corrections file (expected format = \"{FORMAT}\")"
+            )));
+        }
+        if probe.version != Some(VERSION) {
+            return Err(format_error(format!(
+                "corrections file version {} is not supported (this build reads version {VERSION})",
+                probe
+                    .version
+                    .map_or("(missing)".to_string(), |v| v.to_string())
+            )));
+        }
+        let file: CorrectionsFile = toml::from_str(text).map_err(|e| {
+            format_error(e.message().lines().next().unwrap_or("invalid").to_string())
+        })?;
+        let n = file.harmonics as usize;
+        if n > MAX_HARMONICS
+            || file.coefficients.len() != n + 1
+            || file.coefficients.iter().enumerate().any(|(k, p)| p.k as usize != k)
+        {
+            return Err(format_error(format!(
+                "expected coefficients k = 0..={n}, one each, in order"
+            )));
+        }
+        let finite = file
+            .coefficients
+            .iter()
+            .all(|p| p.re.iter().chain(&p.im).all(|v| v.is_finite()));
+        if !finite || !(file.lambda.is_finite() && file.lambda > 0.0) {
+            return Err(format_error("non-finite coefficient or λ".into()));
+        }
+        Ok(file)
+    }
+
+    /// Reads and parses a file.
+    pub fn load(path: &Path) -> Result<Self, CorrectionsError> {
+        let text = std::fs::read_to_string(path).map_err(|e| CorrectionsError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Refuses a file made for another maneuver or harmonic count than `cfg`'s.
+    pub fn check(
+        &self,
+        cfg: &Config,
+        maneuver: &FigureEight,
+        path: &Path,
+    ) -> Result<(), CorrectionsError> {
+        let mismatch = |message: String| CorrectionsError::Mismatch {
+            path: path.display().to_string(),
+            message,
+        };
+        let (a, b) = (&self.maneuver, maneuver.params());
+        let fields = [
+            ("length_m", a.length_m, b.length_m),
+            ("radius_m", a.radius_m, b.radius_m),
+            ("thrust_max_mps2", a.thrust_max_mps2, b.thrust_max_mps2),
+            ("thrust_min_mps2", a.thrust_min_mps2, b.thrust_min_mps2),
+            ("rate_max_dps", a.rate_max_dps, b.rate_max_dps),
+            ("height_m", a.height_m, b.height_m),
+        ];
+        let differ: Vec<String> = fields
+            .iter()
+            .filter(|(_, x, y)| x != y)
+            .map(|(k, x, y)| format!("maneuver.{k} = {x} (this experiment: {y})"))
+            .collect();
+        if !differ.is_empty() {
+            return Err(mismatch(format!(
+                "made for another maneuver: {}",
+                differ.join(", ")
+            )));
+        }
+        check_corrections(cfg, maneuver, &self.correction()).map_err(|e| {
+            let text = e.to_string();
+            mismatch(
+                text.strip_prefix("corrections: ")
+                    .unwrap_or(&text)
+                    .to_string(),
+            )
+        })
+    }
+
+    /// Checks the file against `cfg` and returns the correction moved to the
+    /// schedule's first λ (what `ControllerStage::start_from` and
+    /// `Learner::start_from` take).
+    pub fn start_for(
+        &self,
+        cfg: &Config,
+        maneuver: &FigureEight,
+        path: &Path,
+    ) -> Result<Correction, CorrectionsError> {
+        self.check(cfg, maneuver, path)?;
+        prepare_start(cfg, maneuver, &self.correction()).map_err(|e| CorrectionsError::Mismatch {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })
+    }
+}
+
+/// Loads `path` and prepares it as the start of a run of `cfg` (for the
+/// services' `--corrections FILE`); errors are configuration errors (exit 2).
+pub fn load_start(
+    path: &Path,
+    cfg: &Config,
+    maneuver: &FigureEight,
+) -> Result<Correction, ConfigError> {
+    CorrectionsFile::load(path)
+        .and_then(|f| f.start_for(cfg, maneuver, path))
+        .map_err(CorrectionsError::into_config_error)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use quad_ilc::learning::correction_sample;
+
+    fn sample(cfg: &Config, maneuver: &FigureEight) -> Correction {
+        let mut s = quad_ilc::fourier::Spectrum::zeros(cfg.learning.harmonics);
+        s.coefficients[1][0] = quad_ilc::math::Complex::new(0.1 / 3.0, -0.25);
+        s.coefficients[3][2] = quad_ilc::math::Complex::new(1e-9 / 7.0, 0.0);
+        correction_sample(&s, 7, 15, 0.7, maneuver.period())
+    }
+
+    #[test]
+    fn a_saved_file_reads_back_exactly_and_fits_its_experiment() {
+        let cfg = Config::default();
+        let maneuver = FigureEight::design(&cfg.maneuver).unwrap();
+        let c = sample(&cfg, &maneuver);
+        let file = CorrectionsFile::new(&c, &maneuver);
+        let path = Path::new("c.toml");
+        let back = CorrectionsFile::parse(&file.to_toml(), path).unwrap();
+        assert_eq!(back, file);
+        let got = back.correction();
+        assert_eq!(got.coefficients_re, c.coefficients_re);
+        assert_eq!(got.coefficients_im, c.coefficients_im);
+        assert_eq!(got.lambda, 0.7);
+        back.start_for(&cfg, &maneuver, path).unwrap();
+    }
+
+    #[test]
+    fn another_harmonic_count_or_maneuver_is_refused_in_one_line() {
+        let cfg = Config::default();
+        let maneuver = FigureEight::design(&cfg.maneuver).unwrap();
+        let file = CorrectionsFile::new(&sample(&cfg, &maneuver), &maneuver);
+        let path = Path::new("run/corrections.toml");
+
+        let mut other = cfg.clone();
+        other.learning.harmonics = 5;
+        let e = file.check(&other, &maneuver, path).unwrap_err().to_string();
+        assert!(e.starts_with("run/corrections.toml: made with 10 harmonics"), "{e}");
+        assert!(!e.contains('\n'));
+
+        let mut longer = cfg.clone();
+        longer.maneuver.length_m = 5.0;
+        let m2 = FigureEight::design(&longer.maneuver).unwrap();
+        let e = file.check(&longer, &m2, path).unwrap_err().to_string();
+        assert!(e.contains("maneuver.length_m = 4 (this experiment: 5)"), "{e}");
+    }
+
+    #[test]
+    fn a_future_version_is_named() {
+        let text = "format = \"quad-ilc corrections\"\nversion = 2\n";
+        let e = CorrectionsFile::parse(text, Path::new("x")).unwrap_err().to_string();
+        assert!(e.contains("version 2 is not supported"), "{e}");
+        let e = CorrectionsFile::parse("a = 1\n", Path::new("x")).unwrap_err().to_string();
+        assert!(e.contains("not a corrections file"), "{e}");
+    }
+}

@@ -1,0 +1,648 @@
+//! The JSON form of every sample, as the MCAP channels carry it.
+//!
+//! Exact both ways: numbers are written with the shortest representation that
+//! reads back to the same `f64`, so a recording can be replayed into the very
+//! samples that were recorded. JSON has no NaN: a non-finite number is written
+//! as `null` and read back as NaN. 3-vectors are `{x, y, z}` and quaternions
+//! `{x, y, z, w}`, the shapes of `foxglove.Vector3` and `foxglove.Quaternion`,
+//! so a viewer's plot paths read `/vehicle/state.position.x`. The `reserved`
+//! fields (always 0) are left out; so are the monotonic-clock stamps when they
+//! are 0 (lockstep).
+
+use quad_ilc::msg::{
+    Command, Correction, Header, LearnerStatus, MocapSample, SetpointSample, StateEstimate,
+    VehicleState, MAX_HARMONICS,
+};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+/// An `f64` that is `null` in JSON when not finite; `null` reads back as NaN.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Num(pub f64);
+
+impl Serialize for Num {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        if self.0.is_finite() {
+            s.serialize_f64(self.0)
+        } else {
+            s.serialize_none()
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Num {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        Ok(Num(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN)))
+    }
+}
+
+/// `foxglove.Vector3`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Vector3 {
+    /// x.
+    pub x: Num,
+    /// y.
+    pub y: Num,
+    /// z.
+    pub z: Num,
+}
+
+impl From<[f64; 3]> for Vector3 {
+    fn from(a: [f64; 3]) -> Self {
+        Self {
+            x: Num(a[0]),
+            y: Num(a[1]),
+            z: Num(a[2]),
+        }
+    }
+}
+
+impl From<Vector3> for [f64; 3] {
+    fn from(v: Vector3) -> Self {
+        [v.x.0, v.y.0, v.z.0]
+    }
+}
+
+/// `foxglove.Quaternion` (our fields are `[w, x, y, z]`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Quaternion {
+    /// x.
+    pub x: Num,
+    /// y.
+    pub y: Num,
+    /// z.
+    pub z: Num,
+    /// w.
+    pub w: Num,
+}
+
+impl From<[f64; 4]> for Quaternion {
+    fn from(q: [f64; 4]) -> Self {
+        Self {
+            w: Num(q[0]),
+            x: Num(q[1]),
+            y: Num(q[2]),
+            z: Num(q[3]),
+        }
+    }
+}
+
+impl From<Quaternion> for [f64; 4] {
+    fn from(q: Quaternion) -> Self {
+        [q.w.0, q.x.0, q.y.0, q.z.0]
+    }
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
+}
+
+/// [`Header`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HeaderJson {
+    /// Sequence number.
+    pub seq: u64,
+    /// Control tick.
+    pub tick: u64,
+    /// Experiment time, s.
+    pub time_s: Num,
+    /// Capture time of the originating mocap frame, s.
+    pub capture_time_s: Num,
+    /// Monotonic clock at the originating mocap sample, ns (absent: 0).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub origin_mono_ns: u64,
+    /// Monotonic clock at publication, ns (absent: 0).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub publish_mono_ns: u64,
+}
+
+impl From<&Header> for HeaderJson {
+    fn from(h: &Header) -> Self {
+        Self {
+            seq: h.seq,
+            tick: h.tick,
+            time_s: Num(h.time_s),
+            capture_time_s: Num(h.capture_time_s),
+            origin_mono_ns: h.origin_mono_ns,
+            publish_mono_ns: h.publish_mono_ns,
+        }
+    }
+}
+
+impl From<&HeaderJson> for Header {
+    fn from(h: &HeaderJson) -> Self {
+        Header {
+            seq: h.seq,
+            tick: h.tick,
+            time_s: h.time_s.0,
+            capture_time_s: h.capture_time_s.0,
+            origin_mono_ns: h.origin_mono_ns,
+            publish_mono_ns: h.publish_mono_ns,
+        }
+    }
+}
+
+/// [`VehicleState`] (`quad_ilc.VehicleState`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
+pub struct VehicleStateJson {
+    pub header: HeaderJson,
+    pub position: Vector3,
+    pub velocity: Vector3,
+    pub attitude: Quaternion,
+    pub body_rates: Vector3,
+    pub thrust_mps2: Num,
+    pub failsafe: u32,
+}
+
+impl From<&VehicleState> for VehicleStateJson {
+    fn from(s: &VehicleState) -> Self {
+        Self {
+            header: (&s.header).into(),
+            position: s.position.into(),
+            velocity: s.velocity.into(),
+            attitude: s.attitude.into(),
+            body_rates: s.body_rates.into(),
+            thrust_mps2: Num(s.thrust_mps2),
+            failsafe: s.failsafe,
+        }
+    }
+}
+
+impl From<&VehicleStateJson> for VehicleState {
+    fn from(s: &VehicleStateJson) -> Self {
+        VehicleState {
+            header: (&s.header).into(),
+            position: s.position.into(),
+            velocity: s.velocity.into(),
+            attitude: s.attitude.into(),
+            body_rates: s.body_rates.into(),
+            thrust_mps2: s.thrust_mps2.0,
+            failsafe: s.failsafe,
+            reserved: 0,
+        }
+    }
+}
+
+/// [`MocapSample`] (`quad_ilc.MocapSample`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
+pub struct MocapJson {
+    pub header: HeaderJson,
+    pub frame: u64,
+    pub position: Vector3,
+    pub attitude: Quaternion,
+    pub tracked: u32,
+}
+
+impl From<&MocapSample> for MocapJson {
+    fn from(s: &MocapSample) -> Self {
+        Self {
+            header: (&s.header).into(),
+            frame: s.frame,
+            position: s.position.into(),
+            attitude: s.attitude.into(),
+            tracked: s.tracked,
+        }
+    }
+}
+
+impl From<&MocapJson> for MocapSample {
+    fn from(s: &MocapJson) -> Self {
+        MocapSample {
+            header: (&s.header).into(),
+            frame: s.frame,
+            position: s.position.into(),
+            attitude: s.attitude.into(),
+            tracked: s.tracked,
+            reserved: 0,
+        }
+    }
+}
+
+/// [`StateEstimate`] (`quad_ilc.StateEstimate`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
+pub struct EstimateJson {
+    pub header: HeaderJson,
+    pub position: Vector3,
+    pub velocity: Vector3,
+    pub attitude: Quaternion,
+    pub measurement_age_s: Num,
+    pub stale: u32,
+    pub initialised: u32,
+}
+
+impl From<&StateEstimate> for EstimateJson {
+    fn from(s: &StateEstimate) -> Self {
+        Self {
+            header: (&s.header).into(),
+            position: s.position.into(),
+            velocity: s.velocity.into(),
+            attitude: s.attitude.into(),
+            measurement_age_s: Num(s.measurement_age_s),
+            stale: s.stale,
+            initialised: s.initialised,
+        }
+    }
+}
+
+impl From<&EstimateJson> for StateEstimate {
+    fn from(s: &EstimateJson) -> Self {
+        StateEstimate {
+            header: (&s.header).into(),
+            position: s.position.into(),
+            velocity: s.velocity.into(),
+            attitude: s.attitude.into(),
+            measurement_age_s: s.measurement_age_s.0,
+            stale: s.stale,
+            initialised: s.initialised,
+        }
+    }
+}
+
+/// [`Command`] (`quad_ilc.Command`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
+pub struct CommandJson {
+    pub header: HeaderJson,
+    pub thrust_mps2: Num,
+    pub body_rates: Vector3,
+    pub setpoint_position: Vector3,
+    pub setpoint_velocity: Vector3,
+    pub fallback: u32,
+}
+
+impl From<&Command> for CommandJson {
+    fn from(c: &Command) -> Self {
+        Self {
+            header: (&c.header).into(),
+            thrust_mps2: Num(c.thrust_mps2),
+            body_rates: c.body_rates.into(),
+            setpoint_position: c.setpoint_position.into(),
+            setpoint_velocity: c.setpoint_velocity.into(),
+            fallback: c.fallback,
+        }
+    }
+}
+
+impl From<&CommandJson> for Command {
+    fn from(c: &CommandJson) -> Self {
+        Command {
+            header: (&c.header).into(),
+            thrust_mps2: c.thrust_mps2.0,
+            body_rates: c.body_rates.into(),
+            setpoint_position: c.setpoint_position.into(),
+            setpoint_velocity: c.setpoint_velocity.into(),
+            fallback: c.fallback,
+            reserved: 0,
+        }
+    }
+}
+
+/// [`SetpointSample`] (`quad_ilc.SetpointSample`), with the tracking error
+/// `measured − nominal` added for plotting (ignored when read back).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
+pub struct SetpointJson {
+    pub header: HeaderJson,
+    pub period_index: u64,
+    pub correction_iteration: u64,
+    pub period_start_s: Num,
+    pub time_in_period_s: Num,
+    pub lambda: Num,
+    pub nominal_position: Vector3,
+    pub setpoint_position: Vector3,
+    pub measured_position: Vector3,
+    pub measured_valid: u32,
+    #[serde(default)]
+    pub error_m: Vector3,
+    #[serde(default)]
+    pub error_norm_m: Num,
+}
+
+/// The tracking error `measured − nominal` of a set-point sample, m.
+pub fn tracking_error(s: &SetpointSample) -> [f64; 3] {
+    [
+        s.measured_position[0] - s.nominal_position[0],
+        s.measured_position[1] - s.nominal_position[1],
+        s.measured_position[2] - s.nominal_position[2],
+    ]
+}
+
+impl From<&SetpointSample> for SetpointJson {
+    fn from(s: &SetpointSample) -> Self {
+        let e = tracking_error(s);
+        Self {
+            header: (&s.header).into(),
+            period_index: s.period_index,
+            correction_iteration: s.correction_iteration,
+            period_start_s: Num(s.period_start_s),
+            time_in_period_s: Num(s.time_in_period_s),
+            lambda: Num(s.lambda),
+            nominal_position: s.nominal_position.into(),
+            setpoint_position: s.setpoint_position.into(),
+            measured_position: s.measured_position.into(),
+            measured_valid: s.measured_valid,
+            error_m: e.into(),
+            error_norm_m: Num((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()),
+        }
+    }
+}
+
+impl From<&SetpointJson> for SetpointSample {
+    fn from(s: &SetpointJson) -> Self {
+        SetpointSample {
+            header: (&s.header).into(),
+            period_index: s.period_index,
+            correction_iteration: s.correction_iteration,
+            period_start_s: s.period_start_s.0,
+            time_in_period_s: s.time_in_period_s.0,
+            lambda: s.lambda.0,
+            nominal_position: s.nominal_position.into(),
+            setpoint_position: s.setpoint_position.into(),
+            measured_position: s.measured_position.into(),
+            measured_valid: s.measured_valid,
+            reserved: 0,
+        }
+    }
+}
+
+/// [`LearnerStatus`] (`quad_ilc.LearnerStatus`): the event bits spelled out,
+/// the norms ‖E(kΩ0)‖ for k = 0..=N only, and their maximum.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
+pub struct StatusJson {
+    pub header: HeaderJson,
+    pub period_index: u64,
+    pub iteration: u64,
+    pub events: u32,
+    pub measured: bool,
+    pub updated: bool,
+    pub discarded: bool,
+    pub speed_changed: bool,
+    pub finished: bool,
+    pub harmonics: u32,
+    pub lambda: Num,
+    pub period_s: Num,
+    pub step_size: Num,
+    pub coefficient_norms_m: Vec<Num>,
+    pub max_coefficient_norm_m: Num,
+    pub peak_error_m: Num,
+    pub rms_error_m: Num,
+    pub samples_used: u32,
+    pub samples_missing: u32,
+}
+
+impl From<&LearnerStatus> for StatusJson {
+    fn from(s: &LearnerStatus) -> Self {
+        let n = (s.harmonics as usize).min(MAX_HARMONICS);
+        let norms: Vec<Num> = s.coefficient_norms[..=n].iter().map(|v| Num(*v)).collect();
+        let has = |bit: u32| s.events & bit != 0;
+        Self {
+            header: (&s.header).into(),
+            period_index: s.period_index,
+            iteration: s.iteration,
+            events: s.events,
+            measured: has(LearnerStatus::EVENT_MEASURED),
+            updated: has(LearnerStatus::EVENT_UPDATED),
+            discarded: has(LearnerStatus::EVENT_DISCARDED),
+            speed_changed: has(LearnerStatus::EVENT_SPEED_CHANGED),
+            finished: has(LearnerStatus::EVENT_FINISHED),
+            harmonics: s.harmonics,
+            lambda: Num(s.lambda),
+            period_s: Num(s.period_s),
+            step_size: Num(s.step_size),
+            max_coefficient_norm_m: Num(max_norm(&s.coefficient_norms[..=n])),
+            coefficient_norms_m: norms,
+            peak_error_m: Num(s.peak_error_m),
+            rms_error_m: Num(s.rms_error_m),
+            samples_used: s.samples_used,
+            samples_missing: s.samples_missing,
+        }
+    }
+}
+
+/// The largest of some norms (0 for none).
+pub fn max_norm(norms: &[f64]) -> f64 {
+    norms.iter().cloned().fold(0.0, f64::max)
+}
+
+impl From<&StatusJson> for LearnerStatus {
+    fn from(s: &StatusJson) -> Self {
+        let mut out = LearnerStatus {
+            header: (&s.header).into(),
+            period_index: s.period_index,
+            iteration: s.iteration,
+            events: s.events,
+            harmonics: s.harmonics,
+            lambda: s.lambda.0,
+            period_s: s.period_s.0,
+            step_size: s.step_size.0,
+            peak_error_m: s.peak_error_m.0,
+            rms_error_m: s.rms_error_m.0,
+            samples_used: s.samples_used,
+            samples_missing: s.samples_missing,
+            ..LearnerStatus::default()
+        };
+        for (k, v) in s.coefficient_norms_m.iter().take(MAX_HARMONICS + 1).enumerate() {
+            out.coefficient_norms[k] = v.0;
+        }
+        out
+    }
+}
+
+/// One coefficient P̄(kΩ0) of a correction, per axis, m.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CoefficientJson {
+    /// Harmonic k.
+    pub k: u32,
+    /// Real parts.
+    pub re: Vector3,
+    /// Imaginary parts.
+    pub im: Vector3,
+}
+
+/// [`Correction`] (`quad_ilc.Correction`), coefficients k = 0..=N only.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[allow(missing_docs)]
+pub struct CorrectionJson {
+    pub header: HeaderJson,
+    pub iteration: u64,
+    pub apply_from_period: u64,
+    pub lambda: Num,
+    pub period_s: Num,
+    pub harmonics: u32,
+    pub coefficients: Vec<CoefficientJson>,
+}
+
+impl From<&Correction> for CorrectionJson {
+    fn from(c: &Correction) -> Self {
+        let n = (c.harmonics as usize).min(MAX_HARMONICS);
+        Self {
+            header: (&c.header).into(),
+            iteration: c.iteration,
+            apply_from_period: c.apply_from_period,
+            lambda: Num(c.lambda),
+            period_s: Num(c.period_s),
+            harmonics: c.harmonics,
+            coefficients: (0..=n)
+                .map(|k| CoefficientJson {
+                    k: k as u32,
+                    re: c.coefficients_re[k].into(),
+                    im: c.coefficients_im[k].into(),
+                })
+                .collect(),
+        }
+    }
+}
+
+impl From<&CorrectionJson> for Correction {
+    fn from(c: &CorrectionJson) -> Self {
+        let mut out = Correction {
+            header: (&c.header).into(),
+            iteration: c.iteration,
+            apply_from_period: c.apply_from_period,
+            lambda: c.lambda.0,
+            period_s: c.period_s.0,
+            harmonics: c.harmonics,
+            ..Correction::default()
+        };
+        for p in &c.coefficients {
+            let k = p.k as usize;
+            if k <= MAX_HARMONICS {
+                out.coefficients_re[k] = p.re.into();
+                out.coefficients_im[k] = p.im.into();
+            }
+        }
+        out
+    }
+}
+
+/// `time` of the Foxglove schemas.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Time {
+    /// Whole seconds.
+    pub sec: u64,
+    /// Nanoseconds, 0..1e9.
+    pub nsec: u32,
+}
+
+impl Time {
+    /// From nanoseconds.
+    pub fn from_ns(ns: u64) -> Self {
+        Self {
+            sec: ns / 1_000_000_000,
+            nsec: (ns % 1_000_000_000) as u32,
+        }
+    }
+}
+
+/// `foxglove.Pose`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    /// Position, m.
+    pub position: Vector3,
+    /// Orientation.
+    pub orientation: Quaternion,
+}
+
+impl Pose {
+    /// A pose at `position` with `attitude` (`[w, x, y, z]`).
+    pub fn new(position: [f64; 3], attitude: [f64; 4]) -> Self {
+        Self {
+            position: position.into(),
+            orientation: attitude.into(),
+        }
+    }
+}
+
+/// `foxglove.PoseInFrame`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PoseInFrame<'a> {
+    /// Time of the pose.
+    pub timestamp: Time,
+    /// Frame of reference.
+    pub frame_id: &'a str,
+    /// The pose.
+    pub pose: Pose,
+}
+
+/// `foxglove.PosesInFrame`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PosesInFrame<'a> {
+    /// Time of the poses.
+    pub timestamp: Time,
+    /// Frame of reference.
+    pub frame_id: &'a str,
+    /// The poses.
+    pub poses: Vec<Pose>,
+}
+
+/// Nanoseconds of an experiment time in seconds (0 for negative or non-finite).
+pub fn ns_of(time_s: f64) -> u64 {
+    if time_s.is_finite() && time_s > 0.0 {
+        (time_s * 1e9).round() as u64
+    } else {
+        0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn roundtrip<T, J>(value: &T) -> T
+    where
+        for<'a> J: From<&'a T> + Serialize + serde::de::DeserializeOwned,
+        for<'a> T: From<&'a J>,
+    {
+        let text = serde_json::to_string(&J::from(value)).unwrap();
+        let back: J = serde_json::from_str(&text).unwrap();
+        T::from(&back)
+    }
+
+    #[test]
+    fn samples_read_back_bit_for_bit() {
+        let mut s = LearnerStatus {
+            harmonics: 3,
+            lambda: 0.7,
+            period_s: 4.694_123_456_789_1,
+            events: LearnerStatus::EVENT_MEASURED | LearnerStatus::EVENT_UPDATED,
+            peak_error_m: 1.0e-7 / 3.0,
+            ..LearnerStatus::default()
+        };
+        s.header.capture_time_s = f64::NAN;
+        s.header.publish_mono_ns = 17;
+        s.coefficient_norms[2] = 0.123_456_789_012_345_67;
+        let back = roundtrip::<LearnerStatus, StatusJson>(&s);
+        assert!(back.header.capture_time_s.is_nan());
+        let mut b = back;
+        b.header.capture_time_s = s.header.capture_time_s;
+        assert_eq!(b.coefficient_norms[2].to_bits(), s.coefficient_norms[2].to_bits());
+        assert_eq!(b.peak_error_m.to_bits(), s.peak_error_m.to_bits());
+        assert_eq!(b.header.publish_mono_ns, 17);
+
+        let mut c = Correction {
+            harmonics: 2,
+            lambda: 0.75,
+            ..Correction::default()
+        };
+        c.coefficients_im[2][1] = -0.1 / 7.0;
+        assert_eq!(roundtrip::<Correction, CorrectionJson>(&c), c);
+
+        let sp = SetpointSample {
+            measured_position: [1.0 / 3.0, 2.0, -0.5],
+            nominal_position: [0.25, 2.0, -0.5],
+            lambda: 0.7,
+            ..SetpointSample::default()
+        };
+        assert_eq!(roundtrip::<SetpointSample, SetpointJson>(&sp), sp);
+    }
+
+    #[test]
+    fn quaternions_use_the_foxglove_field_names() {
+        let j = serde_json::to_value(Quaternion::from([1.0, 0.0, 0.5, 0.0])).unwrap();
+        assert_eq!(j["w"], 1.0);
+        assert_eq!(j["y"], 0.5);
+    }
+}

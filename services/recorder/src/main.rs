@@ -1,0 +1,231 @@
+//! `recorder`: records a running pipeline into `recording.mcap` and `csv/`.
+//!
+//! It subscribes to every sample stream (vehicle/state, mocap, estimate,
+//! command, setpoint, learner/status, correction) with buffers of its own,
+//! larger than the services' where it creates the topic, restores the
+//! canonical order ([`quad_ilc_recorder::order`]) and hands the samples to a
+//! writer thread, so file I/O never holds up the draining of the topics.
+//!
+//! - Lockstep: the topics block (no sample is ever lost); a recorder that
+//!   falls behind slows the pipeline, which is harmless there.
+//! - Real time: the control streams overwrite; a sample the recorder missed is
+//!   counted as lost, never waited for.
+//!
+//! Start it before the pipeline: it prints `ready` on stdout once subscribed.
+//! When the learner reports the schedule finished and every sample before it
+//! is written, it closes the files and prints `complete messages=N lost=M`;
+//! it then keeps draining (and discarding) until SIGINT/SIGTERM. Stopped
+//! before that, it writes what it has and prints `stopped messages=N lost=M`.
+
+use anyhow::Context;
+use clap::Parser;
+use quad_ilc::config::ClockMode;
+use quad_ilc::msg::{
+    Command, Correction, LearnerStatus, MocapSample, SetpointSample, StateEstimate, VehicleState,
+};
+use quad_ilc_recorder::order::Assembler;
+use quad_ilc_recorder::{Recorded, Recording, RecordingMeta, RecordingSummary, Stream};
+use quad_ilc_service::{open_transport, service_main, topic_options, topics, CommonArgs};
+use quad_ilc_transport::{Message, Subscriber, Transport, TransportError};
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Recorder of quad-ilc runs (MCAP for Foxglove, CSV for PlotJuggler).
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Output folder: recording.mcap and csv/ (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Real time: a tick still incomplete when another stream is this many
+    /// ticks ahead is written without its missing samples (counted as lost).
+    #[arg(long, default_value_t = 100)]
+    give_up_ticks: u64,
+}
+
+/// Queue depth of the recorder's subscriptions on the per-tick topics, where
+/// it creates them (it starts before the pipeline).
+const TICK_BUFFER: usize = 1024;
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    service_main("recorder", || {
+        let cfg = quad_ilc_service::load_config(&args.common)?;
+        let transport = open_transport("recorder", &args.common)?;
+        run(&cfg, &transport, &args)
+    })
+}
+
+/// Subscribes with a larger buffer than the services where the recorder
+/// creates the topic; a topic that already exists keeps its own limit.
+fn subscribe<T: Message>(
+    transport: &Transport,
+    topic: &str,
+    clock: ClockMode,
+    buffer: usize,
+) -> anyhow::Result<Subscriber<T>> {
+    let base = topic_options(topic, clock);
+    if buffer > base.buffer_size {
+        match transport.subscriber::<T>(topic, base.with_buffer_size(buffer)) {
+            Ok(s) => return Ok(s),
+            Err(TransportError::IncompatibleSettings { .. }) => {
+                tracing::info!(topic, "topic exists with a smaller buffer; using the services'");
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(transport.subscriber::<T>(topic, base)?)
+}
+
+enum ToWriter {
+    Samples(Vec<Recorded>),
+    Lost([u64; 7]),
+}
+
+fn spawn_writer(
+    mut recording: Recording,
+) -> (
+    mpsc::Sender<ToWriter>,
+    JoinHandle<anyhow::Result<RecordingSummary>>,
+) {
+    let (tx, rx) = mpsc::channel::<ToWriter>();
+    let handle = std::thread::spawn(move || -> anyhow::Result<RecordingSummary> {
+        for msg in rx {
+            match msg {
+                ToWriter::Samples(batch) => {
+                    for r in &batch {
+                        recording.record(r)?;
+                    }
+                }
+                ToWriter::Lost(lost) => {
+                    for s in Stream::ALL {
+                        recording.note_lost(s, lost[s as usize]);
+                    }
+                }
+            }
+        }
+        Ok(recording.finish()?)
+    });
+    (tx, handle)
+}
+
+fn report(word: &str, summary: &RecordingSummary) {
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(
+        out,
+        "{word} messages={} lost={}",
+        summary.total(),
+        summary.total_lost()
+    );
+    let _ = out.flush();
+}
+
+fn run(cfg: &quad_ilc::config::Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
+    let clock = cfg.launch.clock;
+    let meta = RecordingMeta::for_config(cfg)?;
+    let recording = Recording::create(&args.out, &meta)
+        .with_context(|| format!("cannot create the recording in {}", args.out.display()))?;
+    let state = subscribe::<VehicleState>(transport, topics::VEHICLE_STATE, clock, TICK_BUFFER)?;
+    let mocap = subscribe::<MocapSample>(transport, topics::MOCAP, clock, TICK_BUFFER)?;
+    let estimate = subscribe::<StateEstimate>(transport, topics::ESTIMATE, clock, TICK_BUFFER)?;
+    let command = subscribe::<Command>(transport, topics::COMMAND, clock, TICK_BUFFER)?;
+    let setpoint = subscribe::<SetpointSample>(transport, topics::SETPOINT, clock, 0)?;
+    let status = subscribe::<LearnerStatus>(transport, topics::LEARNER_STATUS, clock, 0)?;
+    let correction = subscribe::<Correction>(transport, topics::CORRECTION, clock, 0)?;
+    let reactor = transport.reactor()?;
+    let mut waiter = reactor.waiter();
+    waiter.attach(&state)?;
+    waiter.attach(&mocap)?;
+    waiter.attach(&estimate)?;
+    waiter.attach(&command)?;
+    waiter.attach(&setpoint)?;
+    waiter.attach(&status)?;
+    waiter.attach(&correction)?;
+    {
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "ready")?;
+        out.flush()?;
+    }
+    tracing::info!(?clock, out = %args.out.display(), "recorder running");
+
+    let mut assembler = Assembler::new(match clock {
+        ClockMode::Lockstep => None,
+        ClockMode::RealTime => Some(args.give_up_ticks),
+    });
+    let (tx, handle) = spawn_writer(recording);
+    let mut writer = Some((tx, handle));
+    // Set once the files are closed after the run's end.
+    let mut closing: Option<JoinHandle<anyhow::Result<RecordingSummary>>> = None;
+    let mut ended = false;
+    let mut batch = Vec::new();
+    loop {
+        let wake = waiter.wait(Duration::from_millis(100))?;
+        // Tick streams before the learner's: a status of tick k is published
+        // before the command of tick k (see `order`).
+        while let Some(s) = state.try_recv()? {
+            assembler.push(Recorded::State(s));
+        }
+        while let Some(s) = mocap.try_recv()? {
+            assembler.push(Recorded::Mocap(s));
+        }
+        while let Some(s) = estimate.try_recv()? {
+            assembler.push(Recorded::Estimate(s));
+        }
+        while let Some(s) = command.try_recv()? {
+            assembler.push(Recorded::Command(s));
+        }
+        while let Some(s) = setpoint.try_recv()? {
+            assembler.push(Recorded::Setpoint(s));
+        }
+        while let Some(s) = correction.try_recv()? {
+            assembler.push(Recorded::Correction(s));
+        }
+        while let Some(s) = status.try_recv()? {
+            assembler.push(Recorded::Status(s));
+        }
+        if let Some((tx, _)) = &writer {
+            assembler.pop_ready(&mut batch);
+            if !batch.is_empty() {
+                tx.send(ToWriter::Samples(std::mem::take(&mut batch)))
+                    .map_err(|_| anyhow::anyhow!("the writer thread stopped"))?;
+            }
+            if assembler.complete() {
+                let (tx, handle) = writer.take().expect("writer present");
+                let _ = tx.send(ToWriter::Lost(assembler.lost()));
+                drop(tx);
+                tracing::info!(end_tick = assembler.end(), "run finished; closing the files");
+                closing = Some(handle);
+                ended = true;
+            }
+        }
+        if let Some(handle) = closing.take_if(|h| h.is_finished()) {
+            let summary = handle
+                .join()
+                .map_err(|_| anyhow::anyhow!("the writer thread panicked"))??;
+            report("complete", &summary);
+        }
+        if wake.shutdown() {
+            break;
+        }
+    }
+    if let Some((tx, handle)) = writer.take() {
+        assembler.flush(&mut batch);
+        let _ = tx.send(ToWriter::Samples(std::mem::take(&mut batch)));
+        let _ = tx.send(ToWriter::Lost(assembler.lost()));
+        drop(tx);
+        closing = Some(handle);
+    }
+    if let Some(handle) = closing {
+        let summary = handle
+            .join()
+            .map_err(|_| anyhow::anyhow!("the writer thread panicked"))??;
+        report(if ended { "complete" } else { "stopped" }, &summary);
+    }
+    Ok(())
+}

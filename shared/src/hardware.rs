@@ -1,0 +1,385 @@
+//! Configuration of the real-hardware processes: the PX4 offboard bridge
+//! (`[mavlink]`, read by `mavlink-bridge`) and the OptiTrack NatNet source of
+//! `mocap-feed` (`[natnet]`). Neither is used by a simulated run; both have
+//! defaults, so a simulation config never mentions them.
+//!
+//! Frames (see `docs/hardware.md`): the project's world frame is right-handed
+//! with z up (ENU-like), its body frame is FLU (x forward, y left, z along the
+//! thrust). PX4 uses NED and FRD; the bridge converts.
+
+use crate::config::{check_range, ConfigError};
+use serde::{Deserialize, Serialize};
+use std::net::Ipv4Addr;
+
+/// What the bridge commands when controller commands go stale.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SafeMode {
+    /// PX4 AUTO.LAND (`MAV_CMD_DO_SET_MODE`, main mode 4, sub mode 6): land where it is.
+    Land,
+    /// PX4 AUTO.LOITER (main mode 4, sub mode 3): hold position (needs a position estimate).
+    Hold,
+    /// PX4 POSCTL (main mode 3): position control, the pilot's sticks take over.
+    Position,
+}
+
+/// Whether and how the bridge forwards the motion-capture pose to PX4's estimator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MocapForward {
+    /// Not forwarded.
+    Off,
+    /// `ODOMETRY` (pose in `MAV_FRAME_LOCAL_FRD`, child frame `MAV_FRAME_BODY_FRD`).
+    Odometry,
+    /// `VISION_POSITION_ESTIMATE` (position and ZYX Euler angles, NED/FRD).
+    VisionPositionEstimate,
+}
+
+/// `[mavlink]`: the link to a PX4 autopilot in offboard mode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MavlinkConfig {
+    /// Connection string as the `mavlink` crate takes it: `udpin:ADDR:PORT`
+    /// (listen; replies go to the last sender), `udpout:ADDR:PORT`,
+    /// `udpbcast:ADDR:PORT`, `tcpin:`/`tcpout:ADDR:PORT`, or `serial:DEVICE:BAUD`
+    /// (only with the bridge's `serial` cargo feature). PX4's onboard link sends
+    /// to UDP 14540 by default.
+    pub connection: String,
+    /// MAVLink system id of the vehicle; messages from any other system are ignored. 1–255.
+    pub target_system_id: u8,
+    /// MAVLink component id of the autopilot (1: `MAV_COMP_ID_AUTOPILOT1`); others are ignored.
+    pub target_component_id: u8,
+    /// System id the bridge sends with (an onboard computer shares the vehicle's, as MAVROS does). 1–255.
+    pub system_id: u8,
+    /// Component id the bridge sends with (191: `MAV_COMP_ID_ONBOARD_COMPUTER`). 1–255.
+    pub component_id: u8,
+    /// Rate of the bridge's own `HEARTBEAT`, Hz. MAVLink expects 1.
+    pub heartbeat_rate_hz: f64,
+    /// The vehicle's link counts as lost after this long without its heartbeat, s. Typical 2–5.
+    pub heartbeat_timeout_s: f64,
+    /// Give up if no vehicle heartbeat arrives within this long of the start, s.
+    pub connect_timeout_s: f64,
+    /// Controller commands older than this are stale: streaming stops and the safe mode is commanded, s. Typical 0.05–0.2.
+    pub command_timeout_s: f64,
+    /// Lowest setpoint rate, Hz: a fresh command is re-sent if no newer one came
+    /// within 1/rate (never a stale one). PX4 needs more than 2; at least 50 here.
+    pub min_setpoint_rate_hz: f64,
+    /// Normalised thrust (0..1) at which the vehicle hovers: PX4's `MPC_THR_HOVER`
+    /// or its hover-thrust estimate. Maps m/s² to PX4's thrust: `hover_thrust · a / g`. Typical 0.25–0.6.
+    pub hover_thrust: f64,
+    /// Lowest normalised thrust sent, 0..1. Typical 0–0.1.
+    pub min_thrust: f64,
+    /// Highest normalised thrust sent, 0..1. Typical 0.8–1.
+    pub max_thrust: f64,
+    /// Setpoints must have streamed this long before an operator's `--offboard`/`--arm`
+    /// is sent (PX4 wants more than 1 s of setpoints), s.
+    pub offboard_warmup_s: f64,
+    /// Mode commanded when commands go stale (and when the bridge stops while streaming).
+    pub safe_mode: SafeMode,
+    /// A command without `COMMAND_ACK` is re-sent after this long, s.
+    pub command_retry_s: f64,
+    /// Re-sends of an unacknowledged command before giving up (0: send once).
+    pub command_retries: u32,
+    /// Forward the motion-capture pose to PX4 (EKF2 external vision).
+    pub forward_mocap: MocapForward,
+    /// Highest rate of the forwarded pose, Hz. PX4 recommends 30–50.
+    pub forward_rate_hz: f64,
+}
+
+impl Default for MavlinkConfig {
+    fn default() -> Self {
+        Self {
+            connection: "udpin:0.0.0.0:14540".into(),
+            target_system_id: 1,
+            target_component_id: 1,
+            system_id: 1,
+            component_id: 191,
+            heartbeat_rate_hz: 1.0,
+            heartbeat_timeout_s: 3.0,
+            connect_timeout_s: 10.0,
+            command_timeout_s: 0.1,
+            min_setpoint_rate_hz: 50.0,
+            hover_thrust: 0.5,
+            min_thrust: 0.0,
+            max_thrust: 0.9,
+            offboard_warmup_s: 1.5,
+            safe_mode: SafeMode::Land,
+            command_retry_s: 0.5,
+            command_retries: 3,
+            forward_mocap: MocapForward::Off,
+            forward_rate_hz: 50.0,
+        }
+    }
+}
+
+/// Connection schemes the `mavlink` crate parses.
+const SCHEMES: [&str; 6] = ["udpin:", "udpout:", "udpbcast:", "tcpin:", "tcpout:", "serial:"];
+
+impl MavlinkConfig {
+    /// Checks every field against its accepted range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if !SCHEMES.iter().any(|s| self.connection.starts_with(s)) {
+            return Err(ConfigError::Invalid {
+                key: "mavlink.connection".into(),
+                reason: format!(
+                    "must start with one of {} (got {:?})",
+                    SCHEMES.join(" "),
+                    self.connection
+                ),
+            });
+        }
+        for (key, id) in [
+            ("mavlink.target_system_id", self.target_system_id),
+            ("mavlink.target_component_id", self.target_component_id),
+            ("mavlink.system_id", self.system_id),
+            ("mavlink.component_id", self.component_id),
+        ] {
+            check_range(key, f64::from(id), 1.0, 255.0)?;
+        }
+        check_range(
+            "mavlink.heartbeat_rate_hz",
+            self.heartbeat_rate_hz,
+            0.2,
+            10.0,
+        )?;
+        check_range(
+            "mavlink.heartbeat_timeout_s",
+            self.heartbeat_timeout_s,
+            0.2,
+            60.0,
+        )?;
+        check_range(
+            "mavlink.connect_timeout_s",
+            self.connect_timeout_s,
+            0.1,
+            3600.0,
+        )?;
+        check_range(
+            "mavlink.command_timeout_s",
+            self.command_timeout_s,
+            0.005,
+            1.0,
+        )?;
+        check_range(
+            "mavlink.min_setpoint_rate_hz",
+            self.min_setpoint_rate_hz,
+            50.0,
+            1000.0,
+        )?;
+        check_range("mavlink.hover_thrust", self.hover_thrust, 0.05, 0.95)?;
+        check_range("mavlink.min_thrust", self.min_thrust, 0.0, 0.5)?;
+        check_range("mavlink.max_thrust", self.max_thrust, 0.1, 1.0)?;
+        if self.max_thrust <= self.hover_thrust || self.min_thrust >= self.hover_thrust {
+            return Err(ConfigError::Invalid {
+                key: "mavlink.hover_thrust".into(),
+                reason: format!(
+                    "must lie strictly between mavlink.min_thrust = {} and mavlink.max_thrust = {} (got {})",
+                    self.min_thrust, self.max_thrust, self.hover_thrust
+                ),
+            });
+        }
+        check_range(
+            "mavlink.offboard_warmup_s",
+            self.offboard_warmup_s,
+            1.0,
+            30.0,
+        )?;
+        check_range("mavlink.command_retry_s", self.command_retry_s, 0.05, 10.0)?;
+        check_range(
+            "mavlink.command_retries",
+            f64::from(self.command_retries),
+            0.0,
+            20.0,
+        )?;
+        check_range("mavlink.forward_rate_hz", self.forward_rate_hz, 1.0, 500.0)?;
+        Ok(())
+    }
+}
+
+/// Which axis of the motion-capture frame points up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum UpAxis {
+    /// Motive's default: y up. World = (x, −z, y); the rigid body must have been
+    /// created with the vehicle level and its nose along Motive's +x.
+    Y,
+    /// Motive streaming with "Up Axis = Z": already the project's frame.
+    Z,
+}
+
+/// Where the capture time of a NatNet frame comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CaptureTime {
+    /// The frame's own timestamp (server clock, s), mapped to the local clock by
+    /// the smallest arrival-minus-timestamp offset seen; minus `latency_s`.
+    Timestamp,
+    /// The arrival time minus `latency_s`.
+    Arrival,
+}
+
+/// `[natnet]`: the OptiTrack Motive stream read by `mocap-feed --source natnet`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NatNetConfig {
+    /// Multicast group of Motive's data stream; empty for unicast (Motive's
+    /// "Transmission Type: Unicast" sends straight to the client's address).
+    pub multicast_group: String,
+    /// Local IPv4 address to bind to and to join the group on (`0.0.0.0`: any interface).
+    pub local_address: String,
+    /// UDP port of the data stream (Motive's "Data Port", 1511 by default).
+    pub data_port: u16,
+    /// NatNet bitstream version of the stream, `"MAJOR.MINOR"`, 3.0–4.x
+    /// (Motive 3.1 and later stream 4.1; Motive 3.0: 4.0; Motive 2.x: 3.x).
+    pub stream_version: String,
+    /// Streaming id of the vehicle's rigid body in Motive.
+    pub rigid_body_id: i32,
+    /// Up axis of the stream.
+    pub up_axis: UpAxis,
+    /// Source of the capture time.
+    pub capture_time: CaptureTime,
+    /// Exposure-to-transmission latency subtracted from the capture time, s (Motive shows it). Typical 0.002–0.01.
+    pub latency_s: f64,
+    /// A frame delivered more than this after its capture counts as late, s.
+    pub late_after_s: f64,
+    /// No frame for this long is reported as a loss of the stream, s.
+    pub silence_timeout_s: f64,
+    /// Period of the counter log line (frames, dropped, late, untracked), s.
+    pub report_interval_s: f64,
+}
+
+impl Default for NatNetConfig {
+    fn default() -> Self {
+        Self {
+            multicast_group: "239.255.42.99".into(),
+            local_address: "0.0.0.0".into(),
+            data_port: 1511,
+            stream_version: "4.1".into(),
+            rigid_body_id: 1,
+            up_axis: UpAxis::Y,
+            capture_time: CaptureTime::Timestamp,
+            latency_s: 0.0,
+            late_after_s: 0.02,
+            silence_timeout_s: 0.25,
+            report_interval_s: 5.0,
+        }
+    }
+}
+
+impl NatNetConfig {
+    /// The multicast group, or `None` for unicast.
+    pub fn group(&self) -> Option<Ipv4Addr> {
+        if self.multicast_group.is_empty() {
+            None
+        } else {
+            self.multicast_group.parse().ok()
+        }
+    }
+
+    /// The local address to bind to.
+    pub fn local(&self) -> Ipv4Addr {
+        self.local_address.parse().unwrap_or(Ipv4Addr::UNSPECIFIED)
+    }
+
+    /// `stream_version` as (major, minor).
+    pub fn version(&self) -> Result<(u8, u8), ConfigError> {
+        let bad = || ConfigError::Invalid {
+            key: "natnet.stream_version".into(),
+            reason: format!(
+                "must be \"MAJOR.MINOR\" between 3.0 and 4.x (got {:?})",
+                self.stream_version
+            ),
+        };
+        let (major, minor) = self.stream_version.split_once('.').ok_or_else(bad)?;
+        let major: u8 = major.trim().parse().map_err(|_| bad())?;
+        let minor: u8 = minor.trim().parse().map_err(|_| bad())?;
+        if !(3..=4).contains(&major) {
+            return Err(bad());
+        }
+        Ok((major, minor))
+    }
+
+    /// Checks every field against its accepted range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if !self.multicast_group.is_empty() {
+            match self.multicast_group.parse::<Ipv4Addr>() {
+                Ok(a) if a.is_multicast() => {}
+                _ => {
+                    return Err(ConfigError::Invalid {
+                        key: "natnet.multicast_group".into(),
+                        reason: format!(
+                            "must be an IPv4 multicast address or empty for unicast (got {:?})",
+                            self.multicast_group
+                        ),
+                    })
+                }
+            }
+        }
+        if self.local_address.parse::<Ipv4Addr>().is_err() {
+            return Err(ConfigError::Invalid {
+                key: "natnet.local_address".into(),
+                reason: format!("must be an IPv4 address (got {:?})", self.local_address),
+            });
+        }
+        check_range("natnet.data_port", f64::from(self.data_port), 1.0, 65535.0)?;
+        self.version()?;
+        check_range("natnet.latency_s", self.latency_s, 0.0, 0.5)?;
+        check_range("natnet.late_after_s", self.late_after_s, 0.0005, 1.0)?;
+        check_range(
+            "natnet.silence_timeout_s",
+            self.silence_timeout_s,
+            0.005,
+            10.0,
+        )?;
+        check_range(
+            "natnet.report_interval_s",
+            self.report_interval_s,
+            0.1,
+            3600.0,
+        )?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid() {
+        MavlinkConfig::default().validate().unwrap();
+        NatNetConfig::default().validate().unwrap();
+        assert_eq!(NatNetConfig::default().version().unwrap(), (4, 1));
+    }
+
+    #[test]
+    fn hover_thrust_must_lie_inside_the_thrust_limits() {
+        let cfg = MavlinkConfig {
+            hover_thrust: 0.9,
+            max_thrust: 0.8,
+            ..MavlinkConfig::default()
+        };
+        assert!(cfg.validate().unwrap_err().to_string().contains("hover_thrust"));
+    }
+
+    #[test]
+    fn bad_connection_and_version_are_named() {
+        let cfg = MavlinkConfig {
+            connection: "udp://x".into(),
+            ..MavlinkConfig::default()
+        };
+        assert!(cfg.validate().unwrap_err().to_string().contains("mavlink.connection"));
+        for v in ["2.9", "4", "x.1", "5.0"] {
+            let cfg = NatNetConfig {
+                stream_version: v.into(),
+                ..NatNetConfig::default()
+            };
+            assert!(cfg.validate().is_err(), "{v}");
+        }
+        let cfg = NatNetConfig {
+            multicast_group: "10.0.0.1".into(),
+            ..NatNetConfig::default()
+        };
+        assert!(cfg.validate().unwrap_err().to_string().contains("multicast_group"));
+    }
+}
