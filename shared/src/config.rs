@@ -7,7 +7,7 @@
 use crate::control::ControllerConfig;
 use crate::dynamics::{PlantConfig, PlantModel};
 use crate::hardware::{MavlinkConfig, NatNetConfig};
-use crate::learning::{LearningConfig, Level, Schedule};
+use crate::learning::{LearningConfig, Level, SafetyConfig, Schedule};
 use crate::maneuver::FigureEightParams;
 use crate::mocap::MocapConfig;
 use crate::observer::ObserverConfig;
@@ -247,6 +247,8 @@ pub struct Config {
     pub controller: ControllerConfig,
     /// Process composition.
     pub launch: LaunchConfig,
+    /// Divergence guard and bounds on corrections.
+    pub safety: SafetyConfig,
     /// The PX4 offboard bridge (`launch.vehicle = "mavlink-bridge"`).
     pub mavlink: MavlinkConfig,
     /// The NatNet motion-capture source (`launch.mocap_source = "natnet"`).
@@ -281,6 +283,7 @@ impl Config {
         self.mocap.validate()?;
         self.observer.validate()?;
         self.controller.validate()?;
+        self.safety.validate()?;
         self.mavlink.validate()?;
         self.natnet.validate()?;
         check_range(

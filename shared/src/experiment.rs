@@ -63,6 +63,7 @@ pub struct ControllerStage {
     boundary_pending: Option<f64>,
     estimate: StateEstimate,
     hold_position: Option<Vec3>,
+    safety: crate::learning::SafetyConfig,
     seq: u64,
 }
 
@@ -83,6 +84,7 @@ impl ControllerStage {
             boundary_pending: None,
             estimate: StateEstimate::default(),
             hold_position: None,
+            safety: cfg.safety.clone(),
             seq: 0,
         }
     }
@@ -156,7 +158,8 @@ impl ControllerStage {
         let nominal = self.maneuver.sample_scaled(t_rel, lambda);
         let omega0 = 2.0 * PI * lambda / self.nominal_period;
         let (p_bar, v_bar) = self.correction.synthesize(t_rel, omega0);
-        let setpoint = nominal.position + p_bar;
+        // Last line of defence: the set point never leaves the flight volume.
+        let setpoint = crate::learning::clamp_to_volume(&(nominal.position + p_bar), &self.safety);
         let setpoint_velocity = nominal.velocity + v_bar;
 
         let position = msg::vec3(est.position);
@@ -310,7 +313,8 @@ pub fn run_in_process(
         maneuver.period(),
         axes,
         rate,
-    );
+    )
+    .with_safety(cfg.safety.clone(), maneuver.clone());
     let start = match start {
         Some(c) => Some(prepare_start(cfg, &maneuver, c)?),
         None => None,

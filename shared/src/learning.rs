@@ -13,6 +13,7 @@
 use crate::config::{check_range, ConfigError};
 use crate::dynamics::AxisDynamics;
 use crate::fourier::{decompose, Spectrum};
+use crate::maneuver::FigureEight;
 use crate::math::{Complex, Vec3};
 use crate::msg::{
     self, Correction, Header, LearnerStatus, PeriodBoundary, SetpointSample, MAX_HARMONICS,
@@ -191,6 +192,84 @@ impl LearningConfig {
     }
 }
 
+/// `[safety]`: the divergence guard and the bounds on corrections.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Roll back to the last good correction when the error grows or passes the bound.
+    pub guard: bool,
+    /// Growth that counts as divergence: largest coefficient norm more than this
+    /// factor × the last good iteration's at the same λ. Typical 1.5–3.
+    pub guard_growth_factor: f64,
+    /// Peak position error that counts as divergence, m. Typical 0.5–5.
+    pub guard_peak_error_m: f64,
+    /// Growth below this largest coefficient norm is noise, not divergence, m.
+    pub guard_floor_m: f64,
+    /// Factor applied to the step size at each rollback, in (0, 1).
+    pub guard_step_reduction: f64,
+    /// Largest amplitude of the correction p̄ per axis, m.
+    pub max_correction_m: f64,
+    /// Lower corner of the flight volume the set point must stay in, m.
+    pub volume_min_m: [f64; 3],
+    /// Upper corner of the flight volume, m.
+    pub volume_max_m: [f64; 3],
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            guard: true,
+            guard_growth_factor: 2.0,
+            guard_peak_error_m: 3.0,
+            guard_floor_m: 0.05,
+            guard_step_reduction: 0.5,
+            max_correction_m: 5.0,
+            volume_min_m: [-5.0, -5.0, 0.2],
+            volume_max_m: [9.0, 5.0, 5.0],
+        }
+    }
+}
+
+impl SafetyConfig {
+    /// Checks every field against its accepted range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check_range("safety.guard_growth_factor", self.guard_growth_factor, 1.0, 100.0)?;
+        check_range("safety.guard_peak_error_m", self.guard_peak_error_m, 0.001, 1000.0)?;
+        check_range("safety.guard_floor_m", self.guard_floor_m, 0.0, 100.0)?;
+        check_range("safety.guard_step_reduction", self.guard_step_reduction, 0.01, 0.99)?;
+        check_range("safety.max_correction_m", self.max_correction_m, 0.0, 1000.0)?;
+        for i in 0..3 {
+            let key = ["safety.volume_max_m[0]", "safety.volume_max_m[1]", "safety.volume_max_m[2]"][i];
+            check_range(key, self.volume_max_m[i], self.volume_min_m[i], 1e6)?;
+        }
+        Ok(())
+    }
+
+    /// True if the set point `nominal + correction` stays within the bounds over a period.
+    fn admits(&self, correction: &Spectrum, maneuver: &FigureEight, lambda: f64) -> bool {
+        let period = maneuver.period() / lambda;
+        let omega0 = 2.0 * PI / period;
+        const SAMPLES: usize = 256;
+        (0..SAMPLES).all(|i| {
+            let t = period * i as f64 / SAMPLES as f64;
+            let p_bar = correction.synthesize(t, omega0).0;
+            let p_hat = maneuver.sample_scaled(t, lambda).position + p_bar;
+            (0..3).all(|a| {
+                p_bar[a].abs() <= self.max_correction_m && p_hat[a] >= self.volume_min_m[a] && p_hat[a] <= self.volume_max_m[a]
+            })
+        })
+    }
+}
+
+/// Clamps a set point into the flight volume (the controller's last line of defence).
+pub fn clamp_to_volume(p: &Vec3, safety: &SafetyConfig) -> Vec3 {
+    Vec3::new(
+        p.x.clamp(safety.volume_min_m[0], safety.volume_max_m[0]),
+        p.y.clamp(safety.volume_min_m[1], safety.volume_max_m[1]),
+        p.z.clamp(safety.volume_min_m[2], safety.volume_max_m[2]),
+    )
+}
+
 /// One speed level of the schedule: fly at `lambda` for `updates` updates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Level {
@@ -288,9 +367,18 @@ pub struct Learner {
     missing: u32,
     finished: bool,
     seq: u64,
+    safety: Option<(SafetyConfig, FigureEight)>,
+    step_scale: f64,
+    last_good: Option<(Spectrum, f64, usize)>,
 }
 
 impl Learner {
+    /// Enables the divergence guard and the bounds of `safety` for `maneuver`.
+    pub fn with_safety(mut self, safety: SafetyConfig, maneuver: FigureEight) -> Self {
+        self.safety = Some((safety, maneuver));
+        self
+    }
+
     /// A learner for a maneuver of nominal period `nominal_period` (s), flown by a
     /// controller with closed-loop parameters `axes` at `control_rate_hz`.
     pub fn new(
@@ -321,6 +409,9 @@ impl Learner {
             missing: 0,
             finished: false,
             seq: 0,
+            safety: None,
+            step_scale: 1.0,
+            last_good: None,
         }
     }
 
@@ -430,6 +521,10 @@ impl Learner {
         };
         let Some(spectrum) = spectrum else {
             status.events |= LearnerStatus::EVENT_DISCARDED;
+            // Whatever caused the loss (a dropout, a fallback) also disturbed the
+            // flight: settle again before the next measurement.
+            self.periods_flown = 0;
+            self.measured.clear();
             status.samples_used = acc.errors.len() as u32;
             status.samples_missing = missing;
             return Verdict {
@@ -453,7 +548,7 @@ impl Learner {
         }
         // A complete measurement of iteration `self.iteration`.
         let error = Spectrum::mean(&self.measured).expect("at least one period measured");
-        let gamma = self.cfg.step_size.gamma(self.updates_at_level + 1);
+        let gamma = self.cfg.step_size.gamma(self.updates_at_level + 1) * self.step_scale;
         status.events |= LearnerStatus::EVENT_MEASURED;
         for (k, n) in error.norms().iter().enumerate() {
             status.coefficient_norms[k] = *n;
@@ -481,7 +576,37 @@ impl Learner {
                 correction: None,
             };
         }
+        let metric = error.norms().iter().cloned().fold(0.0, f64::max);
+        if let Some((safety, _)) = self.safety.as_ref().filter(|(s, _)| s.guard) {
+            let diverging = match &self.last_good {
+                Some((_, good, level)) => {
+                    status.peak_error_m > safety.guard_peak_error_m
+                        || (*level == self.level
+                            && metric > safety.guard_floor_m
+                            && metric > safety.guard_growth_factor * good)
+                }
+                None => false,
+            };
+            if diverging {
+                let (good, _, _) = self.last_good.clone().expect("checked");
+                self.correction = good;
+                self.step_scale *= safety.guard_step_reduction;
+                self.iteration += 1;
+                self.periods_flown = 0;
+                status.events |= LearnerStatus::EVENT_ROLLED_BACK | LearnerStatus::EVENT_UPDATED;
+                let correction = self.correction_sample(b.ended_period + 1, b);
+                return Verdict {
+                    status,
+                    correction: Some(correction),
+                };
+            }
+            self.last_good = Some((self.correction.clone(), metric, self.level));
+        }
+        let before = self.correction.clone();
         update(&mut self.correction, &error, gamma, omega0, &self.axes);
+        if self.clip(&before, lambda) {
+            status.events |= LearnerStatus::EVENT_CLIPPED;
+        }
         self.updates_at_level += 1;
         if self.updates_at_level >= level.updates && !last_level {
             let next = self.schedule.levels[self.level + 1].lambda;
@@ -492,8 +617,18 @@ impl Learner {
                 self.nominal_period,
                 &self.axes,
             );
+            if let Some((good, metric, level)) = self.last_good.take() {
+                let moved = transfer_speed(&good, lambda, next, self.nominal_period, &self.axes);
+                // Errors at the new speed are not comparable with the old ones:
+                // only the absolute bound applies until the first measurement there.
+                let _ = (metric, level);
+                self.last_good = Some((moved, f64::INFINITY, self.level + 1));
+            }
             self.level += 1;
             self.updates_at_level = 0;
+            if self.clip(&transfer_speed(&before, lambda, next, self.nominal_period, &self.axes), next) {
+                status.events |= LearnerStatus::EVENT_CLIPPED;
+            }
             status.events |= LearnerStatus::EVENT_SPEED_CHANGED;
         }
         self.iteration += 1;
@@ -504,6 +639,38 @@ impl Learner {
             status,
             correction: Some(correction),
         }
+    }
+
+    /// Scales the change from `before` to the current correction back until the
+    /// bounds hold (bisection on the step). Returns true if it had to.
+    fn clip(&mut self, before: &Spectrum, lambda: f64) -> bool {
+        let Some((safety, maneuver)) = &self.safety else {
+            return false;
+        };
+        if safety.admits(&self.correction, maneuver, lambda) {
+            return false;
+        }
+        let after = self.correction.clone();
+        let blend = |s: f64| {
+            let mut out = before.clone();
+            for (o, a) in out.coefficients.iter_mut().zip(&after.coefficients) {
+                for axis in 0..3 {
+                    o[axis] += (a[axis] - o[axis]) * s;
+                }
+            }
+            out
+        };
+        let (mut lo, mut hi) = (0.0, 1.0);
+        for _ in 0..20 {
+            let mid = 0.5 * (lo + hi);
+            if safety.admits(&blend(mid), maneuver, lambda) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        self.correction = blend(lo);
+        true
     }
 
     fn correction_sample(&self, apply_from: u64, b: &PeriodBoundary) -> Correction {

@@ -32,6 +32,10 @@ pub struct MocapConfig {
     pub dropout_mean_s: f64,
     /// Seed offset; the stream is seeded from `plant.seed` and this.
     pub seed_offset: u64,
+    /// Fault injection: start of a forced tracking outage, s; negative: none.
+    pub outage_start_s: f64,
+    /// Fault injection: length of the forced outage, s.
+    pub outage_duration_s: f64,
 }
 
 impl Default for MocapConfig {
@@ -44,6 +48,8 @@ impl Default for MocapConfig {
             dropout_probability: 0.002,
             dropout_mean_s: 0.02,
             seed_offset: 0,
+            outage_start_s: -1.0,
+            outage_duration_s: 0.0,
         }
     }
 }
@@ -67,6 +73,8 @@ impl MocapConfig {
             1.0,
         )?;
         check_range("mocap.dropout_mean_s", self.dropout_mean_s, 0.0, 10.0)?;
+        check_range("mocap.outage_start_s", self.outage_start_s, -1.0, 1e7)?;
+        check_range("mocap.outage_duration_s", self.outage_duration_s, 0.0, 1e4)?;
         Ok(())
     }
 
@@ -169,7 +177,10 @@ impl MocapSim {
             let u = 1.0 - self.rng.uniform();
             self.dropout_until = t + (-u.ln()) * self.cfg.dropout_mean_s;
         }
-        let tracked = t >= self.dropout_until;
+        let in_outage = self.cfg.outage_start_s >= 0.0
+            && t >= self.cfg.outage_start_s
+            && t < self.cfg.outage_start_s + self.cfg.outage_duration_s;
+        let tracked = t >= self.dropout_until && !in_outage;
         let n = self.cfg.position_noise_m;
         let noise = Vec3::new(self.rng.normal(), self.rng.normal(), self.rng.normal()) * n;
         let a = self.cfg.attitude_noise_rad;

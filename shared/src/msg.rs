@@ -292,6 +292,10 @@ impl LearnerStatus {
     pub const EVENT_SPEED_CHANGED: u32 = 8;
     /// The experiment's schedule is complete.
     pub const EVENT_FINISHED: u32 = 16;
+    /// The divergence guard rolled back to the last good correction and reduced the step.
+    pub const EVENT_ROLLED_BACK: u32 = 32;
+    /// An update was clipped to the correction and flight-volume bounds.
+    pub const EVENT_CLIPPED: u32 = 64;
 }
 
 impl Default for LearnerStatus {

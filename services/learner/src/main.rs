@@ -50,7 +50,8 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
         maneuver.period(),
         cfg.controller.axes(),
         cfg.experiment.control_rate_hz,
-    );
+    )
+    .with_safety(cfg.safety.clone(), maneuver.clone());
     let opts = |t: &str| topic_options(t, clock);
     let corrections =
         transport.publisher::<Correction>(topics::CORRECTION, opts(topics::CORRECTION))?;

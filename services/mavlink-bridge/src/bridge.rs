@@ -41,11 +41,6 @@ pub mod px4 {
     /// AUTO.LAND.
     pub const SUB_AUTO_LAND: u8 = 6;
 
-    /// PX4's packed custom mode.
-    pub fn custom_mode(main: u8, sub: u8) -> u32 {
-        (u32::from(sub) << 24) | (u32::from(main) << 16)
-    }
-
     /// (main, sub) of a packed custom mode.
     pub fn split(custom_mode: u32) -> (u8, u8) {
         (((custom_mode >> 16) & 0xff) as u8, (custom_mode >> 24) as u8)
@@ -234,17 +229,6 @@ impl Bridge {
                 .make_contiguous()
                 .sort_by_key(|r| matches!(r, Request::Offboard));
         }
-    }
-
-    /// Operator requests not sent yet.
-    pub fn requests_pending(&self) -> usize {
-        self.requests.len() + usize::from(matches!(
-            self.pending,
-            Some(Pending {
-                purpose: Purpose::Request(_),
-                ..
-            })
-        ))
     }
 
     fn time_boot_ms(now: f64) -> u32 {
@@ -869,7 +853,7 @@ mod tests {
     }
 
     #[test]
-    fn stale_commands_stop_the_stream_and_command_land_once_acknowledged() {
+    fn stale_commands_stop_the_stream_and_command_land_with_retries() {
         let mut b = connected();
         let mut t = 0.0;
         while t < 1.0 {
@@ -883,6 +867,7 @@ mod tests {
         let mut out = Vec::new();
         let mut t2 = t;
         while t2 < t + 3.0 {
+            b.on_vehicle(&vehicle(), &heartbeat(MavModeFlag::empty(), 0), t2);
             b.tick(t2);
             out.extend(b.take_outbox());
             t2 += 0.005;
@@ -985,7 +970,8 @@ mod tests {
         );
         assert!(!b.armed());
         assert_eq!(b.ignored_messages, 1);
-        let offboard = px4::custom_mode(px4::MAIN_OFFBOARD, 0);
+        // PX4 packs the main mode into bits 16–23.
+        let offboard = u32::from(px4::MAIN_OFFBOARD) << 16;
         b.on_vehicle(
             &vehicle(),
             &heartbeat(

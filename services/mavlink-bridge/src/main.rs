@@ -333,6 +333,7 @@ fn run(cfg: &Config, args: &Args) -> anyhow::Result<()> {
             return Err(LinkLost.into());
         }
         if pattern_done && (bridge.failsafe_settled() || phase == Phase::Idle) {
+            publish_status(&link_pub, bridge.link_status(t))?;
             tracing::info!(
                 setpoints = bridge.setpoints_sent,
                 "test pattern finished and the safe mode was commanded"

@@ -2,6 +2,9 @@
 //!
 //! Source `sim`: samples the simulated vehicle's true state (noise, latency and
 //! dropouts as configured), one sample per tick of the vehicle.
+//! Source `natnet`: OptiTrack Motive's NatNet stream (see `natnet.rs`).
+
+mod natnet;
 
 use anyhow::Context;
 use clap::Parser;
@@ -37,7 +40,8 @@ fn main() -> ExitCode {
         let transport = open_transport("mocap-feed", &args.common)?;
         match source.as_str() {
             "sim" => run_sim(&cfg, &transport, &args),
-            other => anyhow::bail!("unknown mocap source '{other}' (available: sim)"),
+            "natnet" => natnet::run(&cfg, &transport, secs(args.common.connect_timeout_s)),
+            other => anyhow::bail!("unknown mocap source '{other}' (available: sim, natnet)"),
         }
     })
 }

@@ -1,13 +1,323 @@
-//! `quad-ilc bench`: latency benchmark of the real pipeline (issue 7; in progress).
+//! `quad-ilc bench`: where the time goes in the real five-process pipeline,
+//! in real time, read against two references (issue 7).
+//!
+//! For each wake-up strategy asked for (`--strategy event,spin`) it runs, one
+//! after the other, on the same machine:
+//!
+//! 1. the pipeline (`bench/pipeline.rs`): the five services with their latency
+//!    logs; per hop (vehicle → mocap-feed → observer → controller → vehicle)
+//!    and end to end (mocap publish → command received by the vehicle), the
+//!    jitter of the control period, the samples lost and each process's CPU time;
+//! 2. the same chain over loopback UDP (`bench/udp.rs`): three relay processes
+//!    moving samples of the same sizes over the same hops;
+//! 3. an iceoryx2 ping-pong through the same transport (`bench/pingpong.rs`),
+//!    paced at the control rate and back to back: the transport floor.
+//!
+//! It prints a table, writes `bench.json` (schema in `bench/report.rs`) and
+//! plots the latency distributions (`latency.svg/png`, `hops.svg/png`). It
+//! measures and reports; it never asserts a time.
 
+#[path = "bench/analysis.rs"]
+mod analysis;
+#[path = "bench/machine.rs"]
+mod machine;
+#[path = "bench/pingpong.rs"]
+mod pingpong;
+#[path = "bench/pipeline.rs"]
+mod pipeline;
+#[path = "bench/procs.rs"]
+mod procs;
+#[path = "bench/report.rs"]
+mod report;
+#[path = "bench/stats.rs"]
+mod stats;
+#[path = "bench/udp.rs"]
+mod udp;
+
+use anyhow::{bail, Context};
+use quad_ilc::config::{ClockMode, Config};
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Duration;
 
 /// Arguments of `quad-ilc bench`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct Args {
+    /// Measured time of each series, s (after the warm-up).
+    #[arg(long, default_value_t = 10.0)]
+    pub duration: f64,
+    /// Control rate, Hz (10–10000); mocap frames come at the same rate.
+    #[arg(long, default_value_t = 200.0)]
+    pub rate: f64,
+    /// Output folder: bench.json, latency.svg/png, hops.svg/png, logs/, latency/, udp/.
+    #[arg(long, required = true)]
+    pub out: Option<PathBuf>,
+    /// Wake-up strategies, run one after the other: `event` (block until
+    /// notified) and/or `spin` (poll for up to --spin-us before blocking).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "event")]
+    pub strategy: Vec<Strategy>,
+    /// Spin budget of the spin strategy, µs.
+    #[arg(long, default_value_t = 200)]
+    pub spin_us: u64,
+    /// Processes that spin in the spin strategy (the ping-pong always does);
+    /// the UDP relays follow the same choice by role.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "plant-sim,mocap-feed,observer,controller"
+    )]
+    pub spin_processes: Vec<String>,
+    /// Warm-up before each measured series, s.
+    #[arg(long, default_value_t = 1.0)]
+    pub warmup: f64,
+    /// Duration of the back-to-back ping-pong, s.
+    #[arg(long, default_value_t = 2.0)]
+    pub hot_duration: f64,
+    /// Experiment configuration the pipeline flies (default: the built-in
+    /// defaults); its rates and clock are overridden.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// iceoryx2 prefix of this run (default: unique).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    #[command(subcommand)]
+    internal: Option<Internal>,
+}
+
+/// The helper processes the benchmark starts from its own binary.
+#[derive(Debug, clap::Subcommand)]
+enum Internal {
+    /// One relay of the UDP reference chain.
+    #[command(hide = true)]
+    UdpRelay(udp::RelayArgs),
+    /// The echoing side of the iceoryx2 ping-pong.
+    #[command(hide = true)]
+    Pong(pingpong::PongArgs),
+}
+
+/// How a process waits for its next input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Strategy {
+    /// Block until notified.
+    Event,
+    /// Poll for up to `--spin-us`, then block.
+    Spin,
+}
+
+impl Strategy {
+    /// `"event"` or `"spin"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Strategy::Event => "event",
+            Strategy::Spin => "spin",
+        }
+    }
+}
+
+/// What every phase of the benchmark shares.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// Measured time of each series.
+    pub duration: Duration,
+    /// Warm-up before each series.
+    pub warmup: Duration,
+    /// Back-to-back ping-pong time.
+    pub hot_duration: Duration,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Base iceoryx2 prefix and run marker.
+    pub prefix: String,
+    /// The configuration file the services read.
+    pub config_path: PathBuf,
+    /// Spin budget of the spin strategy, µs.
+    pub spin_us: u64,
+    /// Processes that spin in the spin strategy.
+    pub spin_processes: Vec<String>,
+}
+
+/// One strategy's turn.
+#[derive(Debug, Clone, Copy)]
+pub struct Phase<'a> {
+    /// The shared plan.
+    pub plan: &'a Plan,
+    /// The strategy of this turn.
+    pub strategy: Strategy,
+}
+
+impl Phase<'_> {
+    /// `out/{what}/{strategy}`.
+    pub fn dir(&self, what: &str) -> PathBuf {
+        self.plan.out.join(what).join(self.strategy.name())
+    }
+
+    /// The spin of `process` in this phase, µs (0: event driven).
+    pub fn spin_us_for(&self, process: &str) -> u64 {
+        let spins = process == "ping-pong" || self.plan.spin_processes.iter().any(|p| p == process);
+        if self.strategy == Strategy::Spin && spins {
+            self.plan.spin_us
+        } else {
+            0
+        }
+    }
+}
+
+/// Everything measured for one strategy.
+#[derive(Debug)]
+pub struct StrategyResult {
+    /// The strategy.
+    pub strategy: Strategy,
+    /// The iceoryx2 pipeline.
+    pub pipeline: analysis::ChainResult,
+    /// CPU time of its processes.
+    pub pipeline_cpu: Vec<procs::CpuUse>,
+    /// Learner: period boundary received → status published.
+    pub learner_update: stats::Dist,
+    /// The UDP chain.
+    pub udp: analysis::ChainResult,
+    /// CPU time of the UDP relays.
+    pub udp_cpu: Vec<procs::CpuUse>,
+    /// The ping-pong.
+    pub ipc: pingpong::PingPongRun,
+}
 
 /// Runs the subcommand.
-pub fn run(_args: Args) -> ExitCode {
-    eprintln!("error: quad-ilc bench is not available yet");
-    ExitCode::from(2)
+pub fn run(args: Args) -> ExitCode {
+    // Installs the SIGINT/SIGTERM handlers: Ctrl-C ends the run cleanly.
+    quad_ilc_transport::shutdown_requested();
+    let result = match args.internal {
+        Some(Internal::UdpRelay(a)) => udp::relay(a),
+        Some(Internal::Pong(a)) => pingpong::pong(a),
+        None => bench(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            if quad_ilc_transport::shutdown_requested() {
+                ExitCode::from(130)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
+}
+
+const PROCESS_NAMES: [&str; 5] = pipeline::PROCESSES;
+
+fn plan(args: &Args) -> anyhow::Result<Plan> {
+    let Some(out) = args.out.clone() else {
+        bail!("--out is required");
+    };
+    if !(10.0..=10_000.0).contains(&args.rate) {
+        bail!("--rate must be within 10..=10000 Hz (got {})", args.rate);
+    }
+    if !(args.duration > 0.0 && args.duration <= 3600.0) {
+        bail!("--duration must be within (0, 3600] s (got {})", args.duration);
+    }
+    if !(0.0..=60.0).contains(&args.warmup) || !(0.0..=600.0).contains(&args.hot_duration) {
+        bail!("--warmup must be within 0..=60 s and --hot-duration within 0..=600 s");
+    }
+    if let Some(p) = args
+        .spin_processes
+        .iter()
+        .find(|p| !PROCESS_NAMES.contains(&p.as_str()))
+    {
+        bail!(
+            "--spin-processes: unknown process '{p}' (known: {})",
+            PROCESS_NAMES.join(", ")
+        );
+    }
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let out = std::fs::canonicalize(&out)?;
+    let config_path = out.join("bench-config.toml");
+    write_config(args.config.as_deref(), args.rate, &config_path)?;
+    Ok(Plan {
+        rate_hz: args.rate,
+        duration: Duration::from_secs_f64(args.duration),
+        warmup: Duration::from_secs_f64(args.warmup),
+        hot_duration: Duration::from_secs_f64(args.hot_duration),
+        out,
+        prefix: args
+            .prefix
+            .clone()
+            .unwrap_or_else(crate::cmd_launch::unique_prefix),
+        config_path,
+        spin_us: args.spin_us,
+        spin_processes: args.spin_processes.clone(),
+    })
+}
+
+/// The services' configuration: `base` (or the defaults) in real time at
+/// `rate`, one mocap frame per tick, the vehicle integrated at ≥ 1 kHz.
+fn write_config(base: Option<&Path>, rate: f64, path: &Path) -> anyhow::Result<()> {
+    let mut cfg = match base {
+        Some(p) => crate::cmd_simulate::load_config(p)?,
+        None => Config::default(),
+    };
+    cfg.experiment.control_rate_hz = rate;
+    cfg.mocap.rate_hz = rate;
+    cfg.plant.rate_hz = rate * (1000.0 / rate).round().max(1.0);
+    cfg.launch.clock = ClockMode::RealTime;
+    cfg.launch.max_duration_s = 0.0;
+    cfg.validate().context("benchmark configuration")?;
+    let text = toml::to_string(&cfg).context("serialising the benchmark configuration")?;
+    Config::from_toml(&text, &path.display().to_string())
+        .context("the benchmark configuration does not read back")?;
+    std::fs::write(path, format!("# Written by quad-ilc bench.\n{text}"))
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn bench(args: &Args) -> anyhow::Result<()> {
+    let plan = plan(args)?;
+    let machine = machine::Machine::detect();
+    eprintln!(
+        "quad-ilc bench: {} Hz, {} s per series, strategies {}; {} ({} cores, load {:.2}); output in {}",
+        plan.rate_hz,
+        plan.duration.as_secs_f64(),
+        args.strategy.iter().map(|s| s.name()).collect::<Vec<_>>().join(","),
+        machine.cpu_model,
+        machine.cores,
+        machine.loadavg_at_start[0],
+        plan.out.display()
+    );
+    let period_ns = (1e9 / plan.rate_hz).round() as u64;
+    let mut results = Vec::new();
+    for &strategy in &args.strategy {
+        let phase = Phase {
+            plan: &plan,
+            strategy,
+        };
+        eprintln!("[{}] pipeline: five processes, iceoryx2", strategy.name());
+        let p = pipeline::run(&phase).context("pipeline run")?;
+        let pipeline_result = analysis::analyse(&p.logs, p.window, period_ns);
+        let mut learner_update = stats::Dist::new();
+        for r in p.learner.iter().filter(|r| r.origin_ns >= p.window.0 && r.origin_ns <= p.window.1) {
+            learner_update.record_between(r.receive_ns, r.output_publish_ns);
+        }
+        eprintln!("[{}] reference: the same chain over loopback UDP", strategy.name());
+        let u = udp::run(&phase).context("UDP reference run")?;
+        let udp_result = analysis::analyse(&u.logs, u.window, period_ns);
+        eprintln!("[{}] floor: iceoryx2 ping-pong", strategy.name());
+        let ipc = pingpong::run(&phase).context("ping-pong run")?;
+        results.push(StrategyResult {
+            strategy,
+            pipeline: pipeline_result,
+            pipeline_cpu: p.cpu,
+            learner_update,
+            udp: udp_result,
+            udp_cpu: u.cpu,
+            ipc,
+        });
+    }
+    report::print_table(&plan, &machine, &results);
+    let json = report::write_json(&plan, &machine, &results)?;
+    let plots = report::write_plots(&plan, &machine, &results)?;
+    eprintln!("wrote {}", json.display());
+    for p in plots {
+        eprintln!("wrote {}", p.display());
+    }
+    Ok(())
 }

@@ -4,6 +4,7 @@ mod cmd_bench;
 mod cmd_launch;
 mod cmd_maneuver;
 mod cmd_simulate;
+mod report;
 mod plot;
 mod supervisor;
 

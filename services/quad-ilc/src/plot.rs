@@ -170,6 +170,7 @@ impl LineChart {
     }
 
     /// Fixes the x range.
+    #[allow(dead_code, reason = "reusable API; no chart of this binary fixes its range yet")]
     pub fn x_range(self, lo: f64, hi: f64) -> Self {
         Self {
             x_range: Some((lo, hi)),
@@ -178,6 +179,7 @@ impl LineChart {
     }
 
     /// Fixes the y range.
+    #[allow(dead_code, reason = "reusable API; no chart of this binary fixes its range yet")]
     pub fn y_range(self, lo: f64, hi: f64) -> Self {
         Self {
             y_range: Some((lo, hi)),

@@ -177,7 +177,7 @@ mod tests {
     };
 
     fn h(tick: u64) -> Header {
-        Header::new(tick, tick, tick as f64 / 200.0, f64::NAN)
+        Header::new(tick, tick, tick as f64 / 200.0, 0.0)
     }
 
     fn tick_samples(tick: u64) -> Vec<Recorded> {

@@ -192,8 +192,9 @@ where
             ))?
             .label(label.as_str())
             .legend(|(x, y)| {
-                PathElement::new(vec![(x, y), (x + 9, y)], BLUE_.stroke_width(2))
-                    + PathElement::new(vec![(x + 14, y), (x + 20, y)], BLUE_.stroke_width(2))
+                EmptyElement::at((x, y))
+                    + PathElement::new(vec![(0, 0), (8, 0)], BLUE_.stroke_width(2))
+                    + PathElement::new(vec![(13, 0), (20, 0)], BLUE_.stroke_width(2))
             });
     }
     if let Some((label, points)) = first {

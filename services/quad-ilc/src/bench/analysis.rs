@@ -1,0 +1,301 @@
+//! From the latency logs of the four stages of a control chain to per-hop and
+//! end-to-end distributions, losses and the jitter of the control period.
+//!
+//! The same analysis serves the iceoryx2 pipeline and the UDP reference chain:
+//! both write one [`LatencyRecord`] per handled sample in every stage.
+//!
+//! ```text
+//! vehicle ──▶ mocap-feed ──▶ observer ──▶ controller ──▶ vehicle
+//!          t_v          t_m   (origin)                      receive
+//! ```
+//!
+//! A transport hop is `receive − input publish` in the receiving stage, a
+//! compute step `output publish − receive` within a stage, end to end is the
+//! vehicle's `receive − origin` (origin: mocap-feed's publish of that tick).
+
+use super::stats::Dist;
+use quad_ilc_service::latency::LatencyRecord;
+use std::collections::BTreeSet;
+
+/// The latency logs of one run of a chain.
+#[derive(Debug, Clone, Default)]
+pub struct ChainLogs {
+    /// mocap-feed: input = the vehicle's state, output = the mocap sample (origin).
+    pub mocap: Vec<LatencyRecord>,
+    /// observer: input = mocap sample, output = state estimate.
+    pub observer: Vec<LatencyRecord>,
+    /// controller: input = state estimate, output = command.
+    pub controller: Vec<LatencyRecord>,
+    /// vehicle: input = command, no output.
+    pub vehicle: Vec<LatencyRecord>,
+}
+
+/// Kind of a hop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HopKind {
+    /// From one process's publish to the next one's receive.
+    Transport,
+    /// From a process's receive to its own publish.
+    Compute,
+}
+
+impl HopKind {
+    /// `"transport"` or `"compute"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            HopKind::Transport => "transport",
+            HopKind::Compute => "compute",
+        }
+    }
+}
+
+/// One hop of the chain.
+#[derive(Debug, Clone)]
+pub struct Hop {
+    /// E.g. `"mocap-feed→observer"` or `"observer"`.
+    pub name: String,
+    /// Transport or compute.
+    pub kind: HopKind,
+    /// Stage the hop starts in.
+    pub from: &'static str,
+    /// Stage the hop ends in.
+    pub to: &'static str,
+    /// True if the hop lies between the origin and the vehicle's receive.
+    pub in_end_to_end: bool,
+    /// Samples of the upstream stage the downstream one never handled
+    /// (transport hops; 0 for compute steps).
+    pub lost: u64,
+    /// Its durations.
+    pub dist: Dist,
+}
+
+/// Everything measured on one chain run.
+#[derive(Debug, Clone, Default)]
+pub struct ChainResult {
+    /// Ticks of the measurement window (`last − first + 1` of mocap-feed's).
+    pub expected: u64,
+    /// Ticks whose command reached the vehicle.
+    pub samples: u64,
+    /// `expected − samples`.
+    pub lost: u64,
+    /// Origin → vehicle receive.
+    pub end_to_end: Dist,
+    /// The hops in chain order.
+    pub hops: Vec<Hop>,
+    /// |actual − nominal| interval between consecutive vehicle states.
+    pub jitter: Dist,
+    /// Actual interval between consecutive vehicle states.
+    pub period: Dist,
+}
+
+/// Analyses the samples that originated in `[t0, t1]` (mono ns); `period_ns`
+/// is the nominal control period.
+pub fn analyse(logs: &ChainLogs, window: (u64, u64), period_ns: u64) -> ChainResult {
+    let (t0, t1) = window;
+    let in_window = |t: u64| t >= t0 && t <= t1;
+    // mocap-feed's output publish *is* the origin of a tick.
+    let mocap: Vec<&LatencyRecord> = logs
+        .mocap
+        .iter()
+        .filter(|r| in_window(r.output_publish_ns))
+        .collect();
+    let (Some(lo), Some(hi)) = (
+        mocap.iter().map(|r| r.tick).min(),
+        mocap.iter().map(|r| r.tick).max(),
+    ) else {
+        return ChainResult::default();
+    };
+    let select = |rows: &[LatencyRecord]| -> Vec<LatencyRecord> {
+        rows.iter()
+            .filter(|r| r.tick >= lo && r.tick <= hi && r.origin_ns != 0)
+            .copied()
+            .collect()
+    };
+    let mocap: Vec<LatencyRecord> = mocap.into_iter().copied().collect();
+    let observer = select(&logs.observer);
+    let controller = select(&logs.controller);
+    let vehicle = select(&logs.vehicle);
+    let ticks = |rows: &[LatencyRecord]| -> BTreeSet<u64> { rows.iter().map(|r| r.tick).collect() };
+    let (t_mocap, t_observer, t_controller, t_vehicle) = (
+        ticks(&mocap),
+        ticks(&observer),
+        ticks(&controller),
+        ticks(&vehicle),
+    );
+    let expected = hi - lo + 1;
+    let missing = |up: &BTreeSet<u64>, down: &BTreeSet<u64>| up.difference(down).count() as u64;
+
+    let transport = |name: &str, from, to, rows: &[LatencyRecord], lost, e2e| {
+        let mut dist = Dist::new();
+        for r in rows {
+            dist.record_between(r.input_publish_ns, r.receive_ns);
+        }
+        Hop {
+            name: name.to_string(),
+            kind: HopKind::Transport,
+            from,
+            to,
+            in_end_to_end: e2e,
+            lost,
+            dist,
+        }
+    };
+    let compute = |stage: &'static str, rows: &[LatencyRecord], e2e| {
+        let mut dist = Dist::new();
+        for r in rows {
+            dist.record_between(r.receive_ns, r.output_publish_ns);
+        }
+        Hop {
+            name: stage.to_string(),
+            kind: HopKind::Compute,
+            from: stage,
+            to: stage,
+            in_end_to_end: e2e,
+            lost: 0,
+            dist,
+        }
+    };
+    let hops = vec![
+        transport(
+            "vehicle→mocap-feed",
+            "vehicle",
+            "mocap-feed",
+            &mocap,
+            expected - t_mocap.len() as u64,
+            false,
+        ),
+        compute("mocap-feed", &mocap, false),
+        transport(
+            "mocap-feed→observer",
+            "mocap-feed",
+            "observer",
+            &observer,
+            missing(&t_mocap, &t_observer),
+            true,
+        ),
+        compute("observer", &observer, true),
+        transport(
+            "observer→controller",
+            "observer",
+            "controller",
+            &controller,
+            missing(&t_observer, &t_controller),
+            true,
+        ),
+        compute("controller", &controller, true),
+        transport(
+            "controller→vehicle",
+            "controller",
+            "vehicle",
+            &vehicle,
+            missing(&t_controller, &t_vehicle),
+            true,
+        ),
+    ];
+
+    let mut end_to_end = Dist::new();
+    for r in &vehicle {
+        end_to_end.record_between(r.origin_ns, r.receive_ns);
+    }
+
+    // The vehicle's state publish times are mocap-feed's input publish times.
+    let mut states: Vec<(u64, u64)> = mocap.iter().map(|r| (r.tick, r.input_publish_ns)).collect();
+    states.sort_unstable();
+    states.dedup_by_key(|s| s.0);
+    let mut jitter = Dist::new();
+    let mut period = Dist::new();
+    for pair in states.windows(2) {
+        let ((k0, p0), (k1, p1)) = (pair[0], pair[1]);
+        if k1 == k0 + 1 && p0 != 0 && p1 > p0 {
+            let dt = p1 - p0;
+            period.record(dt);
+            jitter.record(dt.abs_diff(period_ns));
+        }
+    }
+
+    let samples = t_vehicle.len() as u64;
+    ChainResult {
+        expected,
+        samples,
+        lost: expected.saturating_sub(samples),
+        end_to_end,
+        hops,
+        jitter,
+        period,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(tick: u64, origin: u64, input: u64, rx: u64, out: u64) -> LatencyRecord {
+        LatencyRecord {
+            tick,
+            origin_ns: origin,
+            input_publish_ns: input,
+            receive_ns: rx,
+            output_publish_ns: out,
+        }
+    }
+
+    /// Ticks every 5 ms; each hop 10 µs, each compute 2 µs; tick 3 lost before the vehicle.
+    fn logs() -> ChainLogs {
+        let mut l = ChainLogs::default();
+        for k in 0..5u64 {
+            let state = 1_000_000 + k * 5_000_000 + if k == 2 { 20_000 } else { 0 };
+            let origin = state + 12_000;
+            l.mocap.push(rec(k, 0, state, state + 10_000, origin));
+            l.observer
+                .push(rec(k, origin, origin, origin + 10_000, origin + 12_000));
+            l.controller
+                .push(rec(k, origin, origin + 12_000, origin + 22_000, origin + 24_000));
+            if k != 3 {
+                l.vehicle.push(rec(k, origin, origin + 24_000, origin + 34_000, 0));
+            }
+        }
+        l
+    }
+
+    #[test]
+    fn hops_end_to_end_loss_and_jitter_by_hand() {
+        let r = analyse(&logs(), (0, u64::MAX), 5_000_000);
+        assert_eq!((r.expected, r.samples, r.lost), (5, 4, 1));
+        let e2e = r.end_to_end.stats_us();
+        assert_eq!((e2e.count, e2e.min, e2e.max), (4, 34.0, 34.0));
+        let names: Vec<&str> = r.hops.iter().map(|h| h.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "vehicle→mocap-feed",
+                "mocap-feed",
+                "mocap-feed→observer",
+                "observer",
+                "observer→controller",
+                "controller",
+                "controller→vehicle"
+            ]
+        );
+        for h in &r.hops {
+            let s = h.dist.stats_us();
+            let want = match h.kind {
+                HopKind::Transport => 10.0,
+                HopKind::Compute => 2.0,
+            };
+            assert_eq!((s.min, s.max), (want, want), "{}", h.name);
+        }
+        assert_eq!(r.hops[6].lost, 1);
+        assert_eq!(r.hops[2].lost, 0);
+        // Tick 2 is 20 µs late: intervals 5.02 ms and 4.98 ms around it.
+        let j = r.jitter.stats_us();
+        assert_eq!((j.count, j.min, j.max), (4, 0.0, 20.0));
+    }
+
+    #[test]
+    fn the_window_selects_by_origin() {
+        // Only ticks 1 and 2 originate inside the window.
+        let r = analyse(&logs(), (6_000_000, 11_100_000), 5_000_000);
+        assert_eq!((r.expected, r.samples), (2, 2));
+        assert_eq!(r.end_to_end.count(), 2);
+    }
+}

@@ -1,0 +1,362 @@
+//! The benchmark's outputs: the terminal table, `bench.json` and the plots.
+//!
+//! `bench.json` (all latencies in µs, each statistics object being
+//! `{count, min, p50, p90, p99, p999, max, mean}`):
+//!
+//! ```text
+//! schema_version, tool, machine {cpu_model, cores, kernel, clocksource, loadavg_at_start},
+//! rate_hz, period_us, duration_s, warmup_s, strategies [..],
+//! …every field of a run (below), for the first strategy…,
+//! runs: [ run, … ]   one per strategy, in order
+//!
+//! run = strategy, spin_us, spin_processes,
+//!       samples, lost, expected,              commands received / missing / ticks in window
+//!       end_to_end_us, hops [ {name, kind, from, to, in_end_to_end, lost, …stats} ],
+//!       jitter_us (|interval − period|), period_actual_us,
+//!       cpu_time_s {process: s}, cpu_percent {process: % of one core in the window},
+//!       learner_update_us,
+//!       udp_samples, udp_lost, udp_expected, udp_end_to_end_us, udp_hops, udp_jitter_us,
+//!       udp_cpu_time_s, udp_cpu_percent,
+//!       ipc_floor_us (one way, back to back), ipc_floor_rtt_us,
+//!       ipc_paced_us (one way, one ping per period), ipc_paced_rtt_us, ipc_samples, ipc_lost
+//! ```
+
+use super::analysis::{ChainResult, HopKind};
+use super::machine::Machine;
+use super::procs::CpuUse;
+use super::stats::{Dist, Stats};
+use super::{Plan, StrategyResult};
+use crate::plot::{LineChart, Series, PALETTE};
+use anyhow::Context;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+/// Version of the `bench.json` layout.
+pub const SCHEMA_VERSION: u32 = 1;
+
+#[derive(Debug, Serialize)]
+struct HopJson {
+    name: String,
+    kind: &'static str,
+    from: &'static str,
+    to: &'static str,
+    in_end_to_end: bool,
+    lost: u64,
+    #[serde(flatten)]
+    stats: Stats,
+}
+
+#[derive(Debug, Serialize)]
+struct RunJson {
+    strategy: &'static str,
+    spin_us: u64,
+    spin_processes: Vec<String>,
+    samples: u64,
+    lost: u64,
+    expected: u64,
+    end_to_end_us: Stats,
+    hops: Vec<HopJson>,
+    jitter_us: Stats,
+    period_actual_us: Stats,
+    cpu_time_s: BTreeMap<String, f64>,
+    cpu_percent: BTreeMap<String, f64>,
+    learner_update_us: Stats,
+    udp_samples: u64,
+    udp_lost: u64,
+    udp_expected: u64,
+    udp_end_to_end_us: Stats,
+    udp_hops: Vec<HopJson>,
+    udp_jitter_us: Stats,
+    udp_cpu_time_s: BTreeMap<String, f64>,
+    udp_cpu_percent: BTreeMap<String, f64>,
+    ipc_floor_us: Stats,
+    ipc_floor_rtt_us: Stats,
+    ipc_paced_us: Stats,
+    ipc_paced_rtt_us: Stats,
+    ipc_samples: u64,
+    ipc_lost: u64,
+}
+
+#[derive(Debug, Serialize)]
+struct BenchJson<'a> {
+    schema_version: u32,
+    tool: &'static str,
+    machine: &'a Machine,
+    rate_hz: f64,
+    period_us: f64,
+    duration_s: f64,
+    warmup_s: f64,
+    strategies: Vec<&'static str>,
+    #[serde(flatten)]
+    primary: &'a RunJson,
+    runs: &'a [RunJson],
+}
+
+fn hops_json(chain: &ChainResult) -> Vec<HopJson> {
+    chain
+        .hops
+        .iter()
+        .map(|h| HopJson {
+            name: h.name.clone(),
+            kind: h.kind.as_str(),
+            from: h.from,
+            to: h.to,
+            in_end_to_end: h.in_end_to_end,
+            lost: h.lost,
+            stats: h.dist.stats_us(),
+        })
+        .collect()
+}
+
+fn cpu_maps(cpu: &[CpuUse], window_s: f64) -> (BTreeMap<String, f64>, BTreeMap<String, f64>) {
+    let total = cpu.iter().map(|c| (c.name.clone(), c.total_s)).collect();
+    let percent = cpu
+        .iter()
+        .map(|c| (c.name.clone(), 100.0 * c.window_s / window_s.max(1e-9)))
+        .collect();
+    (total, percent)
+}
+
+fn run_json(plan: &Plan, r: &StrategyResult) -> RunJson {
+    let window = plan.duration.as_secs_f64();
+    let (cpu_time_s, cpu_percent) = cpu_maps(&r.pipeline_cpu, window);
+    let (udp_cpu_time_s, udp_cpu_percent) = cpu_maps(&r.udp_cpu, window);
+    let spins = r.strategy == super::Strategy::Spin;
+    RunJson {
+        strategy: r.strategy.name(),
+        spin_us: if spins { plan.spin_us } else { 0 },
+        spin_processes: if spins {
+            plan.spin_processes.clone()
+        } else {
+            Vec::new()
+        },
+        samples: r.pipeline.samples,
+        lost: r.pipeline.lost,
+        expected: r.pipeline.expected,
+        end_to_end_us: r.pipeline.end_to_end.stats_us(),
+        hops: hops_json(&r.pipeline),
+        jitter_us: r.pipeline.jitter.stats_us(),
+        period_actual_us: r.pipeline.period.stats_us(),
+        cpu_time_s,
+        cpu_percent,
+        learner_update_us: r.learner_update.stats_us(),
+        udp_samples: r.udp.samples,
+        udp_lost: r.udp.lost,
+        udp_expected: r.udp.expected,
+        udp_end_to_end_us: r.udp.end_to_end.stats_us(),
+        udp_hops: hops_json(&r.udp),
+        udp_jitter_us: r.udp.jitter.stats_us(),
+        udp_cpu_time_s,
+        udp_cpu_percent,
+        ipc_floor_us: r.ipc.hot_one_way.stats_us(),
+        ipc_floor_rtt_us: r.ipc.hot_rtt.stats_us(),
+        ipc_paced_us: r.ipc.paced_one_way.stats_us(),
+        ipc_paced_rtt_us: r.ipc.paced_rtt.stats_us(),
+        ipc_samples: r.ipc.sent,
+        ipc_lost: r.ipc.lost,
+    }
+}
+
+/// Writes `bench.json`; returns its path.
+pub fn write_json(
+    plan: &Plan,
+    machine: &Machine,
+    results: &[StrategyResult],
+) -> anyhow::Result<PathBuf> {
+    let runs: Vec<RunJson> = results.iter().map(|r| run_json(plan, r)).collect();
+    let primary = runs.first().context("no strategy was run")?;
+    let doc = BenchJson {
+        schema_version: SCHEMA_VERSION,
+        tool: "quad-ilc bench",
+        machine,
+        rate_hz: plan.rate_hz,
+        period_us: 1e6 / plan.rate_hz,
+        duration_s: plan.duration.as_secs_f64(),
+        warmup_s: plan.warmup.as_secs_f64(),
+        strategies: results.iter().map(|r| r.strategy.name()).collect(),
+        primary,
+        runs: &runs,
+    };
+    let path = plan.out.join("bench.json");
+    let text = serde_json::to_string_pretty(&doc)?;
+    std::fs::write(&path, text + "\n").with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(path)
+}
+
+fn row(label: &str, samples: u64, lost: Option<u64>, s: &Stats) {
+    let lost = lost.map_or_else(|| "-".to_string(), |l| l.to_string());
+    println!(
+        "  {label:<34} {samples:>8} {lost:>6} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+        s.min, s.p50, s.p90, s.p99, s.p999, s.max
+    );
+}
+
+fn chain_rows(title: &str, chain: &ChainResult) {
+    row(
+        &format!("{title} end to end"),
+        chain.end_to_end.count(),
+        Some(chain.lost),
+        &chain.end_to_end.stats_us(),
+    );
+    for h in &chain.hops {
+        let label = match (h.kind, h.in_end_to_end) {
+            (HopKind::Transport, true) => format!("  {}", h.name),
+            (HopKind::Compute, true) => format!("    {} (compute)", h.name),
+            (HopKind::Transport, false) => format!("  ({})", h.name),
+            (HopKind::Compute, false) => format!("    ({} compute)", h.name),
+        };
+        let lost = (h.kind == HopKind::Transport).then_some(h.lost);
+        row(&label, h.dist.count(), lost, &h.dist.stats_us());
+    }
+}
+
+fn cpu_line(title: &str, cpu: &[CpuUse], window_s: f64) {
+    let parts: Vec<String> = cpu
+        .iter()
+        .map(|c| {
+            format!(
+                "{} {:.2} s ({:.1} %)",
+                c.name,
+                c.total_s,
+                100.0 * c.window_s / window_s.max(1e-9)
+            )
+        })
+        .collect();
+    println!("  {title}: {}", parts.join(", "));
+}
+
+/// Prints the results as a table on stdout.
+pub fn print_table(plan: &Plan, machine: &Machine, results: &[StrategyResult]) {
+    let window = plan.duration.as_secs_f64();
+    println!();
+    println!(
+        "quad-ilc bench — {} Hz ({:.0} µs period), {} s per series — {}, {} cores, kernel {}, load at start {:.2}",
+        plan.rate_hz,
+        1e6 / plan.rate_hz,
+        window,
+        machine.cpu_model,
+        machine.cores,
+        machine.kernel,
+        machine.loadavg_at_start[0]
+    );
+    for r in results {
+        println!();
+        let spin = if r.strategy == super::Strategy::Spin {
+            format!(
+                " (spin {} µs in {}; ping-pong both sides)",
+                plan.spin_us,
+                plan.spin_processes.join(",")
+            )
+        } else {
+            String::new()
+        };
+        println!("strategy {}{spin}", r.strategy.name());
+        println!(
+            "  {:<34} {:>8} {:>6} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+            "latency (µs)", "samples", "lost", "min", "p50", "p90", "p99", "p99.9", "max"
+        );
+        chain_rows("iceoryx2 pipeline", &r.pipeline);
+        row(
+            "  learner update (period end)",
+            r.learner_update.count(),
+            None,
+            &r.learner_update.stats_us(),
+        );
+        chain_rows("UDP chain", &r.udp);
+        let ipc_row = |label: &str, d: &Dist| row(label, d.count(), None, &d.stats_us());
+        ipc_row("iceoryx2 ping-pong one way, paced", &r.ipc.paced_one_way);
+        ipc_row("  round trip, paced", &r.ipc.paced_rtt);
+        ipc_row("iceoryx2 ping-pong one way, b2b", &r.ipc.hot_one_way);
+        ipc_row("  round trip, back to back", &r.ipc.hot_rtt);
+        ipc_row("control period jitter |Δt − T|", &r.pipeline.jitter);
+        ipc_row("UDP chain period jitter", &r.udp.jitter);
+        println!("  CPU time (total, and share of one core while measured):");
+        cpu_line("pipeline", &r.pipeline_cpu, window);
+        cpu_line("UDP relays", &r.udp_cpu, window);
+        cpu_line("ping-pong", &r.ipc.cpu, window);
+        if r.ipc.lost > 0 {
+            println!("  ping-pong: {} of {} pongs lost", r.ipc.lost, r.ipc.sent);
+        }
+    }
+    println!();
+}
+
+/// Writes `latency.svg/png` (end to end of every chain and the floors) and
+/// `hops.svg/png` (every transport hop of the first strategy).
+pub fn write_plots(
+    plan: &Plan,
+    machine: &Machine,
+    results: &[StrategyResult],
+) -> anyhow::Result<Vec<PathBuf>> {
+    let mut latency = LineChart::new(format!(
+        "End-to-end latency, {} Hz — {}, {} cores",
+        plan.rate_hz, machine.cpu_model, machine.cores
+    ))
+    .x_label("latency (µs)")
+    .y_label("fraction of samples ≥ latency")
+    .log_x(true)
+    .log_y(true)
+    .size(1100, 700);
+    for (i, r) in results.iter().enumerate() {
+        let s = r.strategy.name();
+        let color = |k: usize| PALETTE[(4 * i + k) % PALETTE.len()];
+        latency = latency
+            .series(
+                Series::new(format!("iceoryx2 pipeline, mocap → vehicle ({s})"), r.pipeline.end_to_end.ccdf_us())
+                    .color(color(0))
+                    .width(3),
+            )
+            .series(
+                Series::new(format!("UDP chain, mocap → vehicle ({s})"), r.udp.end_to_end.ccdf_us())
+                    .color(color(1))
+                    .width(3),
+            )
+            .series(
+                Series::new(format!("iceoryx2 one way, paced ({s})"), r.ipc.paced_one_way.ccdf_us())
+                    .color(color(2))
+                    .dashed(true),
+            )
+            .series(
+                Series::new(format!("iceoryx2 one way, back to back ({s})"), r.ipc.hot_one_way.ccdf_us())
+                    .color(color(3))
+                    .dashed(true),
+            );
+    }
+    let mut written = Vec::new();
+    let (svg, png) = latency.write(&plan.out.join("latency"))?;
+    written.extend([svg, png]);
+
+    if let Some(r) = results.first() {
+        let mut hops = LineChart::new(format!(
+            "Per-hop transport latency, {} Hz, {} (solid: iceoryx2, dashed: UDP)",
+            plan.rate_hz,
+            r.strategy.name()
+        ))
+        .x_label("latency (µs)")
+        .y_label("fraction of samples ≥ latency")
+        .log_x(true)
+        .log_y(true)
+        .size(1100, 700);
+        let transport = |c: &ChainResult| -> Vec<(String, Vec<(f64, f64)>)> {
+            c.hops
+                .iter()
+                .filter(|h| h.kind == HopKind::Transport)
+                .map(|h| (h.name.clone(), h.dist.ccdf_us()))
+                .collect()
+        };
+        for (k, ((name, ipc), (_, udp))) in transport(&r.pipeline)
+            .into_iter()
+            .zip(transport(&r.udp))
+            .enumerate()
+        {
+            let color = PALETTE[k % PALETTE.len()];
+            hops = hops
+                .series(Series::new(format!("{name} iceoryx2"), ipc).color(color).width(3))
+                .series(Series::new(format!("{name} UDP"), udp).color(color).dashed(true));
+        }
+        let (svg, png) = hops.write(&plan.out.join("hops"))?;
+        written.extend([svg, png]);
+    }
+    Ok(written)
+}

@@ -1,0 +1,99 @@
+//! Progress of a run on stderr: a progress bar (indicatif) with iteration, λ,
+//! the largest error-coefficient norm and the peak error when stderr is a
+//! terminal; one plain line per measured iteration otherwise (logs, CI).
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use quad_ilc::config::Config;
+use quad_ilc::experiment::Monitor;
+use quad_ilc::msg::LearnerStatus;
+use quad_ilc_recorder::json::max_norm;
+use std::io::IsTerminal;
+
+/// The progress display of one run.
+#[derive(Debug)]
+pub struct Progress {
+    bar: Option<ProgressBar>,
+}
+
+/// Iterations a run of `cfg` measures: every update plus the final measurement.
+pub fn total_iterations(cfg: &Config) -> u64 {
+    cfg.experiment
+        .schedule()
+        .levels
+        .iter()
+        .map(|l| u64::from(l.updates))
+        .sum::<u64>()
+        + 1
+}
+
+impl Progress {
+    /// A bar of `total` iterations when stderr is a terminal, plain lines otherwise.
+    pub fn new(total: u64) -> Self {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{spinner} iteration {pos:>3}/{len} [{bar:30}] {msg}  ({elapsed})",
+                )
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            bar.set_message("waiting for the first measurement");
+            bar.enable_steady_tick(std::time::Duration::from_millis(120));
+            bar
+        });
+        Self { bar }
+    }
+
+    /// Prints a line above the bar (or plainly).
+    pub fn println(&self, line: &str) {
+        match &self.bar {
+            Some(bar) => bar.println(line),
+            None => eprintln!("{line}"),
+        }
+    }
+
+    /// Takes one learner verdict.
+    pub fn status(&self, s: &LearnerStatus) {
+        if s.events & LearnerStatus::EVENT_MEASURED != 0 {
+            let n = (s.harmonics as usize).min(quad_ilc::msg::MAX_HARMONICS);
+            let max = max_norm(&s.coefficient_norms[..=n]);
+            let text = format!(
+                "λ {:.2}  max|E| {:8.4} m  peak {:8.4} m",
+                s.lambda, max, s.peak_error_m
+            );
+            match &self.bar {
+                Some(bar) => {
+                    bar.set_position(s.iteration + 1);
+                    bar.set_message(text);
+                }
+                None => eprintln!("iteration {:3}  {text}", s.iteration),
+            }
+        }
+        if s.events & LearnerStatus::EVENT_DISCARDED != 0 {
+            self.println(&format!(
+                "period {}: measurement discarded ({} samples missing)",
+                s.period_index, s.samples_missing
+            ));
+        }
+    }
+
+    /// Removes the bar.
+    pub fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
+}
+
+impl Drop for Progress {
+    fn drop(&mut self) {
+        self.finish();
+    }
+}
+
+impl Monitor for Progress {
+    fn on_status(&mut self, s: &LearnerStatus) {
+        self.status(s);
+    }
+}

@@ -1,0 +1,129 @@
+//! Process-level test of `quad-ilc bench` (issue 7): a short run of both
+//! wake-up strategies produces a complete `bench.json` and the plots.
+//!
+//! A benchmark reports, it does not assert: no timing is checked here, only
+//! that every figure exists and is a number.
+
+use quad_ilc_test_support as support;
+use serde_json::Value;
+use std::process::Command;
+use std::time::Duration;
+use support::Guard;
+
+const STATS: [&str; 7] = ["count", "min", "p50", "p90", "p99", "p999", "max"];
+
+fn number<'a>(v: &'a Value, path: &str) -> &'a Value {
+    let mut cur = v;
+    for key in path.split('.') {
+        cur = cur
+            .get(key)
+            .unwrap_or_else(|| panic!("bench.json has no {path}"));
+    }
+    assert!(cur.is_number(), "{path} is not a number: {cur}");
+    cur
+}
+
+fn stats(v: &Value, path: &str) {
+    for s in STATS {
+        number(v, &format!("{path}.{s}"));
+    }
+}
+
+fn hops(v: &Value, key: &str) {
+    let hops = v[key]
+        .as_array()
+        .unwrap_or_else(|| panic!("{key} is not a list"));
+    let names: Vec<&str> = hops.iter().map(|h| h["name"].as_str().expect("hop name")).collect();
+    for want in ["mocap-feed→observer", "observer→controller", "controller→vehicle"] {
+        assert!(names.contains(&want), "{key} lacks {want}: {names:?}");
+    }
+    for h in hops {
+        for s in STATS {
+            assert!(h[s].is_number(), "{key} {} has no number {s}: {h}", h["name"]);
+        }
+        assert!(h["lost"].is_number());
+    }
+}
+
+fn run_fields(v: &Value) {
+    for key in [
+        "end_to_end_us",
+        "udp_end_to_end_us",
+        "jitter_us",
+        "period_actual_us",
+        "learner_update_us",
+        "udp_jitter_us",
+        "ipc_floor_us",
+        "ipc_floor_rtt_us",
+        "ipc_paced_us",
+        "ipc_paced_rtt_us",
+    ] {
+        stats(v, key);
+    }
+    for key in [
+        "samples",
+        "lost",
+        "expected",
+        "udp_samples",
+        "udp_lost",
+        "ipc_samples",
+        "ipc_lost",
+    ] {
+        number(v, key);
+    }
+    hops(v, "hops");
+    hops(v, "udp_hops");
+    for process in ["plant-sim", "mocap-feed", "observer", "controller", "learner"] {
+        number(v, &format!("cpu_time_s.{process}"));
+        number(v, &format!("cpu_percent.{process}"));
+    }
+    assert!(v["samples"].as_u64().unwrap() > 0, "no command reached the vehicle");
+    assert!(v["udp_samples"].as_u64().unwrap() > 0, "no UDP sample went round");
+}
+
+#[test]
+fn a_short_bench_of_both_strategies_writes_every_figure() {
+    let (prefix, dir) = support::unique("bench");
+    let out = dir.join("out");
+    let mut bench = Guard::spawn(
+        Command::new(support::bin("quad-ilc"))
+            .args(["bench", "--duration", "3", "--rate", "200", "--warmup", "0.5"])
+            .args(["--hot-duration", "0.5", "--strategy", "event,spin", "--spin-us", "100"])
+            .args(["--prefix", &prefix])
+            .arg("--out")
+            .arg(&out),
+    );
+    let (status, stdout, stderr) = bench.wait_bounded(Duration::from_secs(240));
+    assert!(status.success(), "bench failed:\n{stderr}\n{stdout}");
+    assert!(stdout.contains("end to end"), "no table:\n{stdout}");
+
+    let text = std::fs::read_to_string(out.join("bench.json")).expect("bench.json");
+    let v: Value = serde_json::from_str(&text).expect("bench.json is JSON");
+    run_fields(&v);
+    for key in ["rate_hz", "period_us", "duration_s", "machine.cores"] {
+        number(&v, key);
+    }
+    assert!(v["machine"]["cpu_model"].is_string());
+    assert_eq!(v["strategy"], "event");
+    let runs = v["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 2);
+    assert_eq!(runs[1]["strategy"], "spin");
+    for run in runs {
+        run_fields(run);
+    }
+    for file in ["latency.svg", "latency.png", "hops.svg", "hops.png"] {
+        let meta = std::fs::metadata(out.join(file)).unwrap_or_else(|_| panic!("no {file}"));
+        assert!(meta.len() > 1000, "{file} is nearly empty");
+    }
+    let png = std::fs::read(out.join("latency.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let svg = std::fs::read_to_string(out.join("latency.svg")).unwrap();
+    assert!(svg.contains("<svg"));
+
+    // Nothing of the run is left behind.
+    assert!(
+        support::wait_no_processes(&prefix, Duration::from_secs(5)).is_empty(),
+        "processes of {prefix} still run"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}

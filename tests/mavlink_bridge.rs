@@ -1,0 +1,503 @@
+//! Process-level tests of `mavlink-bridge` (issue 6) against a vehicle the
+//! project did not write: `tests/peers/px4_peer.py`, a PX4-like autopilot made
+//! with pymavlink, which records everything the bridge sends. The last test
+//! flies the whole pipeline (`quad-ilc launch`, NatNet source fed by
+//! `tests/peers/natnet_encoder.py`) against it and stops it with Ctrl-C.
+//!
+//! Each test uses its own ports, iceoryx2 prefix and folder, bounds its time
+//! and kills what it started. pymavlink missing is a failure, not a skip.
+
+use quad_ilc::config::ClockMode;
+use quad_ilc::msg::{VehicleLink, VehicleState};
+use quad_ilc_service::{topic_options, topics};
+use quad_ilc_test_support as support;
+use quad_ilc_transport::{Subscriber, Transport};
+use serde_json::Value;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+use support::Guard;
+
+const SQRT_HALF: f64 = std::f64::consts::FRAC_1_SQRT_2;
+
+fn peers() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers")
+}
+
+/// Fails (never skips) when the Python peers' packages are missing.
+fn require_pymavlink() {
+    let ok = Command::new("python3")
+        .args(["-c", "import pymavlink"])
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    assert!(
+        ok,
+        "pymavlink is not importable: run `python3 -m pip install -r tests/peers/requirements.txt` (what .ci/run does)"
+    );
+}
+
+/// A UDP port nobody uses right now on 127.0.0.1.
+fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .map(|a| a.port())
+        .expect("a free UDP port")
+}
+
+/// Starts the peer and waits until it listens.
+fn start_peer(port: u16, report: &Path, extra: &[&str]) -> Guard {
+    let mut cmd = Command::new("python3");
+    cmd.arg(peers().join("px4_peer.py"))
+        .arg("--listen")
+        .arg(format!("127.0.0.1:{port}"))
+        .arg("--report")
+        .arg(report)
+        .args(extra);
+    let mut g = Guard::spawn(&mut cmd);
+    let stdout = g.0.as_mut().unwrap().stdout.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let line = rx
+        .recv_timeout(Duration::from_secs(30))
+        .expect("the peer did not start (is pymavlink installed?)");
+    assert_eq!(line.trim(), "ready");
+    g
+}
+
+fn bridge_config(dir: &Path, port: u16, extra: &str) -> PathBuf {
+    support::write_config(
+        dir,
+        "bridge.toml",
+        &format!(
+            "[launch]\nclock = \"real-time\"\nvehicle = \"mavlink-bridge\"\n[mavlink]\nconnection = \"udpout:127.0.0.1:{port}\"\n{extra}"
+        ),
+    )
+}
+
+fn bridge(config: &Path, prefix: &str, extra: &[&str]) -> Guard {
+    let mut cmd = Command::new(support::bin("mavlink-bridge"));
+    cmd.arg("--config")
+        .arg(config)
+        .args(["--prefix", prefix])
+        .args(extra)
+        .env("RUST_LOG", "info");
+    Guard::spawn(&mut cmd)
+}
+
+/// Waits for the peer to finish and reads its report.
+fn report(peer: &mut Guard, path: &Path) -> Value {
+    let (status, _, stderr) = peer.wait_bounded(Duration::from_secs(60));
+    assert!(status.success(), "peer failed:\n{stderr}");
+    serde_json::from_slice(&std::fs::read(path).expect("peer report")).expect("report JSON")
+}
+
+/// Gives the peer 10 s to finish (it stops after the land command), else stops
+/// it; reads its last (progress) report either way.
+fn finish_peer(peer: &mut Guard, path: &Path) -> Value {
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(10) {
+        if peer.0.as_mut().unwrap().try_wait().unwrap().is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    drop(std::mem::replace(peer, Guard(None)));
+    serde_json::from_slice(&std::fs::read(path).expect("peer report")).expect("report JSON")
+}
+
+/// Received messages of `kind`.
+fn of_kind<'a>(r: &'a Value, kind: &str) -> Vec<&'a Value> {
+    r["received"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|m| m["mavpackettype"] == kind)
+        .collect()
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
+/// DO_SET_MODE commands to PX4 main/sub mode.
+fn set_mode<'a>(r: &'a Value, main: f64, sub: f64) -> Vec<&'a Value> {
+    of_kind(r, "COMMAND_LONG")
+        .into_iter()
+        .filter(|c| c["command"] == 176 && f(&c["param2"]) == main && f(&c["param3"]) == sub)
+        .collect()
+}
+
+/// The bridge's setpoints: count, rate over their span, first and last time.
+fn stream(r: &Value) -> (usize, f64, f64, f64) {
+    let sp = of_kind(r, "SET_ATTITUDE_TARGET");
+    assert!(sp.len() > 10, "only {} setpoints received", sp.len());
+    let first = f(&sp[0]["t"]);
+    let last = f(&sp[sp.len() - 1]["t"]);
+    (sp.len(), (sp.len() - 1) as f64 / (last - first), first, last)
+}
+
+/// Collects what the bridge publishes on iceoryx2 while it runs.
+struct Observer {
+    _transport: Transport,
+    links: Subscriber<VehicleLink>,
+    states: Subscriber<VehicleState>,
+    seen_links: Vec<VehicleLink>,
+    seen_states: Vec<VehicleState>,
+}
+
+impl Observer {
+    fn new(prefix: &str) -> Self {
+        let transport = Transport::new("test-observer", prefix).expect("iceoryx2");
+        let links = transport
+            .subscriber::<VehicleLink>("vehicle/link", topic_options("vehicle/link", ClockMode::RealTime))
+            .unwrap();
+        let states = transport
+            .subscriber::<VehicleState>(
+                topics::VEHICLE_STATE,
+                topic_options(topics::VEHICLE_STATE, ClockMode::RealTime),
+            )
+            .unwrap();
+        Observer {
+            _transport: transport,
+            links,
+            states,
+            seen_links: Vec::new(),
+            seen_states: Vec::new(),
+        }
+    }
+
+    fn drain(&mut self) {
+        while let Some(l) = self.links.try_recv().unwrap() {
+            self.seen_links.push(l);
+        }
+        while let Some(s) = self.states.try_recv().unwrap() {
+            self.seen_states.push(s);
+        }
+    }
+
+    /// Drains until `g` exits (bounded); returns its exit status and stderr.
+    fn follow(&mut self, g: &mut Guard, limit: Duration) -> (std::process::ExitStatus, String) {
+        let start = Instant::now();
+        loop {
+            self.drain();
+            if let Some(status) = g.0.as_mut().unwrap().try_wait().unwrap() {
+                let (_, _, stderr) = g.wait_bounded(Duration::from_secs(5));
+                self.drain();
+                return (status, stderr);
+            }
+            assert!(start.elapsed() < limit, "the bridge did not finish within {limit:?}");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+}
+
+fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol
+}
+
+#[test]
+fn hover_pattern_streams_converted_setpoints_heartbeats_and_lands() {
+    require_pymavlink();
+    let (prefix, dir) = support::unique("mavhover");
+    let port = free_udp_port();
+    let path = dir.join("peer.json");
+    let mut peer = start_peer(port, &path, &["--foreign", "--duration", "40", "--exit-after-land", "1.0"]);
+    let cfg = bridge_config(&dir, port, "hover_thrust = 0.42\n");
+    let mut obs = Observer::new(&prefix);
+    let mut b = bridge(&cfg, &prefix, &["--test-pattern", "hover", "--duration", "4"]);
+    let (status, stderr) = obs.follow(&mut b, Duration::from_secs(40));
+    assert!(status.success(), "bridge failed:\n{stderr}");
+    let r = report(&mut peer, &path);
+
+    // SET_ATTITUDE_TARGET (82): body rates and thrust, attitude ignored, to system 1 component 1.
+    let sp = of_kind(&r, "SET_ATTITUDE_TARGET");
+    for s in &sp {
+        assert_eq!(s["type_mask"], 128, "{s}");
+        assert_eq!((s["target_system"].clone(), s["target_component"].clone()), (1.into(), 1.into()));
+        assert_eq!((s["src_system"].clone(), s["src_component"].clone()), (1.into(), 191.into()));
+        assert!(close(f(&s["thrust"]), 0.42, 1e-6), "hover thrust: {s}");
+        for k in ["body_roll_rate", "body_pitch_rate", "body_yaw_rate"] {
+            assert_eq!(f(&s[k]), 0.0, "{s}");
+        }
+    }
+    let (n, rate, _, last_sp) = stream(&r);
+    assert!(rate >= 50.0, "setpoint rate {rate:.1} Hz over {n} setpoints");
+    assert!(n as f64 >= 50.0 * 3.0, "{n} setpoints in a 4 s pattern");
+
+    // HEARTBEAT (0) at 1 Hz as an onboard controller.
+    let hb: Vec<_> = of_kind(&r, "HEARTBEAT")
+        .into_iter()
+        .filter(|h| h["src_component"] == 191)
+        .collect();
+    assert!(hb.len() >= 3, "{} heartbeats", hb.len());
+    for h in &hb {
+        assert_eq!((h["type"].clone(), h["autopilot"].clone()), (18.into(), 8.into()), "{h}");
+    }
+    let span = f(&hb[hb.len() - 1]["t"]) - f(&hb[0]["t"]);
+    let mean = span / (hb.len() - 1) as f64;
+    assert!(close(mean, 1.0, 0.3), "mean heartbeat interval {mean:.2} s");
+
+    // Failsafe: the stream stops, then DO_SET_MODE AUTO.LAND (4/6), acknowledged.
+    let land = set_mode(&r, 4.0, 6.0);
+    assert!(!land.is_empty(), "no land command");
+    assert_eq!(f(&land[0]["param1"]), 1.0, "custom mode flag");
+    let land_at = f(&land[0]["t"]);
+    assert!(land_at > last_sp, "a setpoint after the land command");
+    assert!(land_at - last_sp < 1.0, "land {:.3} s after the last setpoint", land_at - last_sp);
+    assert_eq!(land.len(), 1, "acknowledged, so sent once");
+    // Never armed or switched to OFFBOARD on its own.
+    assert!(of_kind(&r, "COMMAND_LONG").iter().all(|c| c["command"] != 400), "arm command sent");
+    assert!(set_mode(&r, 6.0, 0.0).is_empty(), "offboard command sent");
+    // PX4's TIMESYNC requests are answered.
+    let ts = r["timesync_requests"].as_array().unwrap();
+    assert!(ts.iter().any(|t| t["answered"] == true), "no TIMESYNC answer: {ts:?}");
+
+    // Only system 1 component 1 is heard: the foreign "armed, offboard" heartbeats are ignored.
+    let links = &obs.seen_links;
+    assert!(!links.is_empty(), "no vehicle/link samples");
+    assert!(links.iter().all(|l| l.armed == 0 && l.offboard == 0), "foreign heartbeat taken");
+    let last = links.last().unwrap();
+    assert!(last.ignored_messages > 0 && last.heartbeats >= 3, "{last:?}");
+    assert_eq!(last.state, VehicleLink::STATE_FAILSAFE);
+    assert_eq!((last.last_ack_command, last.last_ack_result), (176, 0));
+    assert!(links.iter().any(|l| l.state == VehicleLink::STATE_STREAMING));
+    // The vehicle's report in the project's frames: NED (1, 2, −3) → (2, 1, 3);
+    // nose east, level → identity; FRD rates (0.1, 0.2, 0.3) → FLU (0.1, −0.2, −0.3).
+    let states = &obs.seen_states;
+    let s = states
+        .iter()
+        .rev()
+        .find(|s| s.position[0].is_finite() && s.attitude[0].is_finite())
+        .expect("a full vehicle state");
+    assert!(states.iter().all(|s| !s.position[0].is_finite() || s.position[0] < 50.0), "foreign position");
+    let want = [2.0, 1.0, 3.0];
+    let want_v = [-0.25, 0.5, -0.1];
+    let want_w = [0.1, -0.2, -0.3];
+    for i in 0..3 {
+        assert!(close(s.position[i], want[i], 1e-6), "{s:?}");
+        assert!(close(s.velocity[i], want_v[i], 1e-6), "{s:?}");
+        assert!(close(s.body_rates[i], want_w[i], 1e-6), "{s:?}");
+    }
+    assert!(close(s.attitude[0].abs(), 1.0, 1e-6), "{s:?}");
+}
+
+#[test]
+fn rates_pattern_converts_body_rates_to_frd_and_thrust_through_the_calibration() {
+    require_pymavlink();
+    let (prefix, dir) = support::unique("mavrates");
+    let port = free_udp_port();
+    let path = dir.join("peer.json");
+    let mut peer = start_peer(port, &path, &["--duration", "30", "--exit-after-land", "0.3"]);
+    let cfg = bridge_config(&dir, port, "hover_thrust = 0.4\n");
+    let mut b = bridge(&cfg, &prefix, &["--test-pattern", "rates", "--duration", "1.5"]);
+    let (status, _, stderr) = b.wait_bounded(Duration::from_secs(30));
+    assert!(status.success(), "bridge failed:\n{stderr}");
+    let r = report(&mut peer, &path);
+    let sp = of_kind(&r, "SET_ATTITUDE_TARGET");
+    assert!(sp.len() > 50, "{} setpoints", sp.len());
+    for s in sp {
+        // FLU (0.1, 0.2, 0.3) rad/s → FRD (0.1, −0.2, −0.3); 1.2 g → 0.4 · 1.2 = 0.48.
+        assert!(close(f(&s["body_roll_rate"]), 0.1, 1e-6), "{s}");
+        assert!(close(f(&s["body_pitch_rate"]), -0.2, 1e-6), "{s}");
+        assert!(close(f(&s["body_yaw_rate"]), -0.3, 1e-6), "{s}");
+        assert!(close(f(&s["thrust"]), 0.48, 1e-6), "{s}");
+        assert_eq!(s["q"], serde_json::json!([1.0, 0.0, 0.0, 0.0]));
+    }
+    assert!(!set_mode(&r, 4.0, 6.0).is_empty(), "no land command after the pattern");
+}
+
+#[test]
+fn arming_and_offboard_only_on_request_and_after_the_warm_up() {
+    require_pymavlink();
+    let (prefix, dir) = support::unique("mavarm");
+    let port = free_udp_port();
+    let path = dir.join("peer.json");
+    let mut peer = start_peer(port, &path, &["--duration", "40", "--exit-after-land", "0.5"]);
+    let cfg = bridge_config(&dir, port, "offboard_warmup_s = 1.5\n");
+    let mut b = bridge(
+        &cfg,
+        &prefix,
+        &["--test-pattern", "hover", "--duration", "4", "--arm", "--offboard"],
+    );
+    let (status, _, stderr) = b.wait_bounded(Duration::from_secs(40));
+    assert!(status.success(), "bridge failed:\n{stderr}");
+    let r = report(&mut peer, &path);
+    let (_, _, first_sp, last_sp) = stream(&r);
+    let arm: Vec<_> = of_kind(&r, "COMMAND_LONG")
+        .into_iter()
+        .filter(|c| c["command"] == 400)
+        .collect();
+    assert_eq!(arm.len(), 1, "one acknowledged arm command");
+    assert_eq!(f(&arm[0]["param1"]), 1.0);
+    let offboard = set_mode(&r, 6.0, 0.0);
+    assert_eq!(offboard.len(), 1, "one acknowledged offboard command");
+    let (t_arm, t_off) = (f(&arm[0]["t"]), f(&offboard[0]["t"]));
+    // Setpoints streamed for the warm-up first (less a little for the two clocks), arming first.
+    assert!(t_arm - first_sp >= 1.4, "armed {:.2} s into the stream", t_arm - first_sp);
+    assert!(t_off > t_arm && t_off < last_sp, "offboard at {t_off}, arm at {t_arm}");
+    // The peer reported the new mode, and the failsafe still landed at the end.
+    let land = set_mode(&r, 4.0, 6.0);
+    assert!(!land.is_empty() && f(&land[0]["t"]) > last_sp);
+    assert_eq!(r["final_custom_mode"], (6 << 24) | (4 << 16));
+}
+
+#[test]
+fn a_lost_vehicle_heartbeat_stops_the_bridge_with_status_3() {
+    require_pymavlink();
+    let (prefix, dir) = support::unique("mavlost");
+    let port = free_udp_port();
+    let path = dir.join("peer.json");
+    let mut peer = start_peer(port, &path, &["--duration", "12", "--stop-heartbeat-after", "2.5"]);
+    let cfg = bridge_config(&dir, port, "heartbeat_timeout_s = 1.0\n");
+    let mut b = bridge(&cfg, &prefix, &["--test-pattern", "hover", "--duration", "60"]);
+    let (status, _, stderr) = b.wait_bounded(Duration::from_secs(30));
+    assert_eq!(status.code(), Some(3), "exit status on link loss:\n{stderr}");
+    assert!(stderr.contains("heartbeat lost"), "{stderr}");
+    let r = report(&mut peer, &path);
+    // It was streaming when the link went: it tried to land the vehicle on its way out.
+    let (_, _, _, last_sp) = stream(&r);
+    let land = set_mode(&r, 4.0, 6.0);
+    assert!(!land.is_empty(), "no land attempt");
+    assert!(f(&land[land.len() - 1]["t"]) >= last_sp);
+}
+
+#[test]
+fn the_bridge_refuses_lockstep_and_bad_config_with_status_2() {
+    let (prefix, dir) = support::unique("mavcfg");
+    let cfg = support::write_config(&dir, "lock.toml", "[launch]\nvehicle = \"mavlink-bridge\"\n");
+    let out = Command::new(support::bin("mavlink-bridge"))
+        .arg("--config")
+        .arg(&cfg)
+        .args(["--prefix", &prefix, "--connection", "udpout:127.0.0.1:9"])
+        .stdout(Stdio::null())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("launch.clock"));
+    let cfg = support::write_config(&dir, "bad.toml", "[mavlink]\nhover_thrust = 0.95\nmax_thrust = 0.9\n");
+    let out = Command::new(support::bin("mavlink-bridge")).arg("--config").arg(&cfg).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("mavlink.hover_thrust"));
+}
+
+/// Streams the launcher's stderr lines into a channel.
+fn stderr_lines(g: &mut Guard) -> mpsc::Receiver<String> {
+    let stderr = g.0.as_mut().unwrap().stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+/// Why the launch with the bridge uses the NatNet source: with a real vehicle
+/// there is no simulated truth for `mocap_source = "sim"` to sample (the
+/// bridge's `vehicle/state` is PX4's own estimate, which in a real setup comes
+/// from the very mocap data it would then re-measure), so the hardware
+/// composition — `launch/px4-optitrack.toml` — is exercised as it is.
+#[test]
+fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
+    require_pymavlink();
+    let (prefix, dir) = support::unique("mavlaunch");
+    let mav_port = free_udp_port();
+    let natnet_port = free_udp_port();
+    let path = dir.join("peer.json");
+    let mut peer = start_peer(
+        mav_port,
+        &path,
+        &["--duration", "120", "--progress", "--exit-after-land", "0.5"],
+    );
+    let cfg = support::write_config(
+        &dir,
+        "hw.toml",
+        &format!(
+            "[launch]\nclock = \"real-time\"\nvehicle = \"mavlink-bridge\"\nmocap_source = \"natnet\"\n\
+             [mavlink]\nconnection = \"udpout:127.0.0.1:{mav_port}\"\nhover_thrust = 0.4\nforward_mocap = \"odometry\"\n\
+             [natnet]\nmulticast_group = \"\"\nlocal_address = \"127.0.0.1\"\ndata_port = {natnet_port}\nrigid_body_id = 1\nup_axis = \"y\"\n"
+        ),
+    );
+    let mut launch = Guard::spawn(
+        Command::new(support::bin("quad-ilc"))
+            .args(["launch", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(dir.join("out"))
+            .args(["--prefix", &prefix]),
+    );
+    let rx = stderr_lines(&mut launch);
+    // Motive stand-in: the vehicle at (0.5, 1.0, −0.2) Y-up, i.e. (0.5, 0.2, 1.0) in the world.
+    let mut encoder = Guard::spawn(
+        Command::new("python3")
+            .arg(peers().join("natnet_encoder.py"))
+            .args(["send", "--port", &natnet_port.to_string(), "--rate", "200", "--duration", "100"])
+            .args(["--rigid-body-id", "1", "--pose", "0.5,1.0,-0.2,0,0,0,1"]),
+    );
+    // Wait until the peer has seen a good second of setpoints.
+    let start = Instant::now();
+    loop {
+        let n = std::fs::read(&path)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
+            .map_or(0, |r| of_kind(&r, "SET_ATTITUDE_TARGET").len());
+        if n >= 300 {
+            break;
+        }
+        if let Some(status) = launch.0.as_mut().unwrap().try_wait().unwrap() {
+            let log: Vec<String> = rx.try_iter().collect();
+            panic!("launch exited early ({status}):\n{}", log.join("\n"));
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "no setpoint stream within 60 s ({n} setpoints)");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(launch.pid() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
+    let (status, _, _) = launch.wait_bounded(Duration::from_secs(20));
+    let log: Vec<String> = rx.try_iter().collect();
+    assert_eq!(status.code(), Some(130), "interrupted exit code:\n{}", log.join("\n"));
+    let left = support::wait_no_processes(&prefix, Duration::from_secs(5));
+    assert!(left.is_empty(), "processes of {prefix} left behind: {left:?}");
+    let files = support::iceoryx_files(&prefix);
+    assert!(files.is_empty(), "iceoryx2 resources of {prefix} left behind: {files:?}");
+    drop(encoder);
+    let r = finish_peer(&mut peer, &path);
+    let bridge_log = std::fs::read_to_string(dir.join("out/logs/mavlink-bridge.log")).unwrap_or_default();
+
+    let (n, rate, _, last_sp) = stream(&r);
+    assert!(rate >= 50.0, "setpoint rate {rate:.1} Hz over {n} setpoints");
+    // Stopping while streaming commands the safe mode on the way out.
+    let land = set_mode(&r, 4.0, 6.0);
+    assert!(!land.is_empty(), "no land command on shutdown:\n{bridge_log}");
+    assert!(f(&land[0]["t"]) >= last_sp);
+    // The mocap pose forwarded as ODOMETRY in NED: world (0.5, 0.2, 1.0) → (0.2, 0.5, −1.0);
+    // level, nose along the world x (east) → q_ned_frd = (√½, 0, 0, √½).
+    let odo = of_kind(&r, "ODOMETRY");
+    assert!(odo.len() > 20, "{} odometry messages", odo.len());
+    let o = odo[odo.len() - 1];
+    assert_eq!((o["frame_id"].clone(), o["child_frame_id"].clone()), (20.into(), 12.into()));
+    for (k, want) in [("x", 0.2), ("y", 0.5), ("z", -1.0)] {
+        assert!(close(f(&o[k]), want, 1e-5), "{k}: {o}");
+    }
+    let q: Vec<f64> = o["q"].as_array().unwrap().iter().map(f).collect();
+    for (a, want) in q.iter().zip([SQRT_HALF, 0.0, 0.0, SQRT_HALF]) {
+        assert!(close(*a, want, 1e-5), "q {q:?}");
+    }
+    let span = f(&odo[odo.len() - 1]["t"]) - f(&odo[0]["t"]);
+    let odo_rate = (odo.len() - 1) as f64 / span;
+    assert!(odo_rate < 60.0, "forwarded at {odo_rate:.1} Hz (limit 50)");
+}
