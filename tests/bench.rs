@@ -33,13 +33,24 @@ fn hops(v: &Value, key: &str) {
     let hops = v[key]
         .as_array()
         .unwrap_or_else(|| panic!("{key} is not a list"));
-    let names: Vec<&str> = hops.iter().map(|h| h["name"].as_str().expect("hop name")).collect();
-    for want in ["mocap-feed→observer", "observer→controller", "controller→vehicle"] {
+    let names: Vec<&str> = hops
+        .iter()
+        .map(|h| h["name"].as_str().expect("hop name"))
+        .collect();
+    for want in [
+        "mocap-feed→observer",
+        "observer→controller",
+        "controller→vehicle",
+    ] {
         assert!(names.contains(&want), "{key} lacks {want}: {names:?}");
     }
     for h in hops {
         for s in STATS {
-            assert!(h[s].is_number(), "{key} {} has no number {s}: {h}", h["name"]);
+            assert!(
+                h[s].is_number(),
+                "{key} {} has no number {s}: {h}",
+                h["name"]
+            );
         }
         assert!(h["lost"].is_number());
     }
@@ -73,12 +84,24 @@ fn run_fields(v: &Value) {
     }
     hops(v, "hops");
     hops(v, "udp_hops");
-    for process in ["plant-sim", "mocap-feed", "observer", "controller", "learner"] {
+    for process in [
+        "plant-sim",
+        "mocap-feed",
+        "observer",
+        "controller",
+        "learner",
+    ] {
         number(v, &format!("cpu_time_s.{process}"));
         number(v, &format!("cpu_percent.{process}"));
     }
-    assert!(v["samples"].as_u64().unwrap() > 0, "no command reached the vehicle");
-    assert!(v["udp_samples"].as_u64().unwrap() > 0, "no UDP sample went round");
+    assert!(
+        v["samples"].as_u64().unwrap() > 0,
+        "no command reached the vehicle"
+    );
+    assert!(
+        v["udp_samples"].as_u64().unwrap() > 0,
+        "no UDP sample went round"
+    );
 }
 
 #[test]
@@ -87,8 +110,23 @@ fn a_short_bench_of_both_strategies_writes_every_figure() {
     let out = dir.join("out");
     let mut bench = Guard::spawn(
         Command::new(support::bin("quad-ilc"))
-            .args(["bench", "--duration", "3", "--rate", "200", "--warmup", "0.5"])
-            .args(["--hot-duration", "0.5", "--strategy", "event,spin", "--spin-us", "100"])
+            .args([
+                "bench",
+                "--duration",
+                "3",
+                "--rate",
+                "200",
+                "--warmup",
+                "0.5",
+            ])
+            .args([
+                "--hot-duration",
+                "0.5",
+                "--strategy",
+                "event,spin",
+                "--spin-us",
+                "100",
+            ])
             .args(["--prefix", &prefix])
             .arg("--out")
             .arg(&out),

@@ -426,6 +426,7 @@ fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
         &format!(
             "[launch]\nclock = \"real-time\"\nvehicle = \"mavlink-bridge\"\nmocap_source = \"natnet\"\n\
              [mavlink]\nconnection = \"udpout:127.0.0.1:{mav_port}\"\nhover_thrust = 0.4\nforward_mocap = \"odometry\"\n\
+             heartbeat_timeout_s = 20.0\ncommand_timeout_s = 0.5\n\
              [natnet]\nmulticast_group = \"\"\nlocal_address = \"127.0.0.1\"\ndata_port = {natnet_port}\nrigid_body_id = 1\nup_axis = \"y\"\n"
         ),
     );
@@ -445,13 +446,15 @@ fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
             .args(["send", "--port", &natnet_port.to_string(), "--rate", "200", "--duration", "100"])
             .args(["--rigid-body-id", "1", "--pose", "0.5,1.0,-0.2,0,0,0,1"]),
     );
-    // Wait until the peer has seen a good second of setpoints.
+    // Timeouts above are generous: this test is about the composition and a
+    // clean stop, on a machine that may be busy. Wait until the peer has seen
+    // a good second of setpoints.
     let start = Instant::now();
     loop {
-        let n = std::fs::read(&path)
+        let n = std::fs::read(dir.join("peer.json.progress"))
             .ok()
             .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
-            .map_or(0, |r| of_kind(&r, "SET_ATTITUDE_TARGET").len());
+            .map_or(0, |r| r["counts"]["SET_ATTITUDE_TARGET"].as_u64().unwrap_or(0));
         if n >= 300 {
             break;
         }

@@ -103,8 +103,7 @@ fn learner_update(c: &mut Criterion) {
     let mut correction = Spectrum::zeros(harmonics);
     c.bench_function("learner_update", |b| {
         b.iter(|| {
-            let error =
-                decompose(black_box(&samples), omega0, harmonics).expect("enough samples");
+            let error = decompose(black_box(&samples), omega0, harmonics).expect("enough samples");
             update(&mut correction, &error, 0.5, omega0, &axes);
             black_box(&correction);
         })

@@ -45,6 +45,24 @@ pub enum ConfigError {
     },
 }
 
+/// The dotted key (`section.key`) of the TOML line containing byte `at`, if any.
+fn key_at(text: &str, at: usize) -> Option<String> {
+    let start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+    let line = text[start..].lines().next()?;
+    let key = line.split('=').next()?.trim();
+    if key.is_empty() || key.starts_with('[') || !line.contains('=') {
+        return None;
+    }
+    let section = text[..start]
+        .lines()
+        .rev()
+        .find_map(|l| l.trim().strip_prefix('[').and_then(|l| l.strip_suffix(']')).map(str::to_owned));
+    Some(match section {
+        Some(s) => format!("{s}.{key}"),
+        None => key.to_string(),
+    })
+}
+
 /// Checks `lo ≤ value ≤ hi` (and finiteness) for the key `key`.
 pub fn check_range(key: &str, value: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
     if value.is_finite() && value >= lo && value <= hi {
@@ -259,10 +277,14 @@ impl Config {
     /// Parses TOML text; `origin` names the source in errors.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let cfg: Config = toml::from_str(text).map_err(|e| {
-            let line = e
-                .span()
-                .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
-            let message = e.message().lines().next().unwrap_or("invalid").to_string();
+            let at = e.span().map(|s| s.start.min(text.len()));
+            let line = at.map(|a| text[..a].lines().count().max(1));
+            let mut message = e.message().lines().next().unwrap_or("invalid").to_string();
+            if let Some(key) = at.and_then(|a| key_at(text, a)) {
+                if !message.contains(&key) {
+                    message = format!("{key}: {message}");
+                }
+            }
             ConfigError::Parse {
                 origin: match line {
                     Some(l) => format!("{origin}:{l}"),
@@ -275,8 +297,12 @@ impl Config {
         Ok(cfg)
     }
 
-    /// Checks every section.
+    /// Checks every section (the maneuver by designing it).
     pub fn validate(&self) -> Result<(), ConfigError> {
+        crate::maneuver::FigureEight::design(&self.maneuver).map_err(|e| ConfigError::Invalid {
+            key: "maneuver".into(),
+            reason: e.to_string(),
+        })?;
         self.experiment.validate()?;
         self.learning.validate()?;
         self.plant.validate()?;

@@ -14,7 +14,8 @@ autopilot (system 1, component 1):
   a bridge must ignore them.
 
 It records every message from the bridge with its arrival time (s since the peer
-started) and writes a JSON report (with --progress, also every 0.5 s while running).
+started) and writes a JSON report at the end (with --progress, also the counts of
+each message type to REPORT.progress every 0.5 s).
 Prints "ready" once listening.
 """
 
@@ -57,7 +58,7 @@ def main():
     p.add_argument("--stop-heartbeat-after", type=float, default=-1.0,
                    help="stop sending heartbeats (and everything else) after this long, s")
     p.add_argument("--foreign", action="store_true", help="also send as other system/component ids")
-    p.add_argument("--progress", action="store_true", help="rewrite the report every 0.5 s")
+    p.add_argument("--progress", action="store_true", help="write message counts to REPORT.progress every 0.5 s")
     args = p.parse_args()
 
     conn = mavutil.mavlink_connection("udpin:" + args.listen, source_system=1, source_component=1)
@@ -89,6 +90,15 @@ def main():
             }, f)
         os.replace(tmp, args.report)
 
+    counts = {}
+
+    def write_progress():
+        # Counts only: cheap enough to rewrite twice a second.
+        tmp = args.report + ".progress.tmp"
+        with open(tmp, "w") as f:
+            json.dump({"counts": counts, "t": now()}, f)
+        os.replace(tmp, args.report + ".progress")
+
     while True:
         t = now()
         if t >= args.duration:
@@ -109,7 +119,7 @@ def main():
         if talking and t >= next_timesync:
             ts1 = int(time.monotonic_ns())
             timesync_requests[ts1] = {"ts1": ts1, "answered": False}
-            mav.timesync_send(0, ts1, 0, 0)
+            mav.timesync_send(0, ts1)
             next_timesync += 1.0
         if talking and args.foreign and t >= next_foreign:
             armed_offboard = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -121,7 +131,7 @@ def main():
             mav.srcSystem, mav.srcComponent = 1, 1
             next_foreign += 0.2
         if args.progress and t >= next_progress:
-            write_report()
+            write_progress()
             next_progress += 0.5
 
         msg = conn.recv_match(blocking=True, timeout=0.002)
@@ -130,6 +140,7 @@ def main():
             if kind != "BAD_DATA":
                 arrival = now()
                 received.append(record(msg, arrival))
+                counts[kind] = counts.get(kind, 0) + 1
                 if kind == "COMMAND_LONG" and talking:
                     cmd = msg.command
                     if cmd == mavlink.MAV_CMD_DO_SET_MODE:

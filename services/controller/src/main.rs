@@ -30,6 +30,9 @@ struct Args {
     /// In lockstep, give up if the learner's verdict takes longer than this (wall clock), s.
     #[arg(long, default_value_t = 10.0)]
     lockstep_timeout_s: f64,
+    /// Start from the learnt correction in this file (a run's corrections.toml).
+    #[arg(long, value_name = "FILE")]
+    corrections: Option<std::path::PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -65,7 +68,10 @@ fn drain_corrections(
 fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
     let clock = cfg.launch.clock;
     let maneuver = FigureEight::design(&cfg.maneuver)?;
-    let mut stage = ControllerStage::new(cfg, maneuver);
+    let mut stage = ControllerStage::new(cfg, maneuver.clone());
+    if let Some(path) = &args.corrections {
+        stage.start_from(&quad_ilc_recorder::corrections::load_start(path, cfg, &maneuver)?);
+    }
     let opts = |t: &str| topic_options(t, clock);
     let commands = transport.publisher::<Command>(topics::COMMAND, opts(topics::COMMAND))?;
     let setpoints =

@@ -23,6 +23,9 @@ use std::time::Duration;
 struct Args {
     #[command(flatten)]
     common: CommonArgs,
+    /// Start from the learnt correction in this file (a run's corrections.toml).
+    #[arg(long, value_name = "FILE")]
+    corrections: Option<std::path::PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -52,6 +55,9 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
         cfg.experiment.control_rate_hz,
     )
     .with_safety(cfg.safety.clone(), maneuver.clone());
+    if let Some(path) = &args.corrections {
+        learner.start_from(&quad_ilc_recorder::corrections::load_start(path, cfg, &maneuver)?);
+    }
     let opts = |t: &str| topic_options(t, clock);
     let corrections =
         transport.publisher::<Correction>(topics::CORRECTION, opts(topics::CORRECTION))?;

@@ -215,7 +215,10 @@ fn plan(args: &Args) -> anyhow::Result<Plan> {
         bail!("--rate must be within 10..=10000 Hz (got {})", args.rate);
     }
     if !(args.duration > 0.0 && args.duration <= 3600.0) {
-        bail!("--duration must be within (0, 3600] s (got {})", args.duration);
+        bail!(
+            "--duration must be within (0, 3600] s (got {})",
+            args.duration
+        );
     }
     if !(0.0..=60.0).contains(&args.warmup) || !(0.0..=600.0).contains(&args.hot_duration) {
         bail!("--warmup must be within 0..=60 s and --hot-duration within 0..=600 s");
@@ -294,10 +297,17 @@ fn bench(args: &Args) -> anyhow::Result<()> {
         let p = pipeline::run(&phase).context("pipeline run")?;
         let pipeline_result = analysis::analyse(&p.logs, p.window, period_ns);
         let mut learner_update = stats::Dist::new();
-        for r in p.learner.iter().filter(|r| r.origin_ns >= p.window.0 && r.origin_ns <= p.window.1) {
+        for r in p
+            .learner
+            .iter()
+            .filter(|r| r.origin_ns >= p.window.0 && r.origin_ns <= p.window.1)
+        {
             learner_update.record_between(r.receive_ns, r.output_publish_ns);
         }
-        eprintln!("[{}] reference: the same chain over loopback UDP", strategy.name());
+        eprintln!(
+            "[{}] reference: the same chain over loopback UDP",
+            strategy.name()
+        );
         let u = udp::run(&phase).context("UDP reference run")?;
         let udp_result = analysis::analyse(&u.logs, u.window, period_ns);
         eprintln!("[{}] floor: iceoryx2 ping-pong", strategy.name());

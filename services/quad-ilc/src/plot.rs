@@ -170,7 +170,10 @@ impl LineChart {
     }
 
     /// Fixes the x range.
-    #[allow(dead_code, reason = "reusable API; no chart of this binary fixes its range yet")]
+    #[allow(
+        dead_code,
+        reason = "reusable API; no chart of this binary fixes its range yet"
+    )]
     pub fn x_range(self, lo: f64, hi: f64) -> Self {
         Self {
             x_range: Some((lo, hi)),
@@ -179,7 +182,10 @@ impl LineChart {
     }
 
     /// Fixes the y range.
-    #[allow(dead_code, reason = "reusable API; no chart of this binary fixes its range yet")]
+    #[allow(
+        dead_code,
+        reason = "reusable API; no chart of this binary fixes its range yet"
+    )]
     pub fn y_range(self, lo: f64, hi: f64) -> Self {
         Self {
             y_range: Some((lo, hi)),
@@ -235,8 +241,18 @@ impl LineChart {
         root: &DrawingArea<DB, plotters::coord::Shift>,
     ) -> anyhow::Result<()> {
         root.fill(&WHITE).map_err(plot_error)?;
-        let x = axis_range(self.x_range, self.x_scale, self.series.iter().map(|s| &s.points), |p| p.0);
-        let y = axis_range(self.y_range, self.y_scale, self.series.iter().map(|s| &s.points), |p| p.1);
+        let x = axis_range(
+            self.x_range,
+            self.x_scale,
+            self.series.iter().map(|s| &s.points),
+            |p| p.0,
+        );
+        let y = axis_range(
+            self.y_range,
+            self.y_scale,
+            self.series.iter().map(|s| &s.points),
+            |p| p.1,
+        );
         let (x, y) = (x.0..x.1, y.0..y.1);
         match (self.x_scale, self.y_scale) {
             (Scale::Linear, Scale::Linear) => self.draw_in::<DB, _, _>(root, x, y),
@@ -288,10 +304,7 @@ impl LineChart {
                 .iter()
                 .copied()
                 .filter(|&(px, py)| {
-                    px.is_finite()
-                        && py.is_finite()
-                        && (!log.0 || px > 0.0)
-                        && (!log.1 || py > 0.0)
+                    px.is_finite() && py.is_finite() && (!log.0 || px > 0.0) && (!log.1 || py > 0.0)
                 })
                 .collect();
             let drawn = if series.dashed {
@@ -392,7 +405,10 @@ mod tests {
         let x = axis_range(None, Scale::Log, std::iter::once(&points), |p| p.0);
         assert_eq!(x, (1.0, 1000.0));
         let y = axis_range(None, Scale::Log, std::iter::once(&points), |p| p.1);
-        assert!((y.0 - 0.01).abs() < 1e-12 && (y.1 - 1.0).abs() < 1e-12, "{y:?}");
+        assert!(
+            (y.0 - 0.01).abs() < 1e-12 && (y.1 - 1.0).abs() < 1e-12,
+            "{y:?}"
+        );
     }
 
     #[test]
@@ -411,7 +427,9 @@ mod tests {
                 .log_y(ly)
                 .size(400, 300)
                 .series(Series::new("a", line.clone()))
-                .series(Series::new("b", line.iter().map(|p| (p.0, p.1 * 2.0)).collect()).dashed(true))
+                .series(
+                    Series::new("b", line.iter().map(|p| (p.0, p.1 * 2.0)).collect()).dashed(true),
+                )
                 .write(&dir.join(format!("chart{i}")))
                 .unwrap();
             let text = std::fs::read_to_string(&svg).unwrap();

@@ -34,6 +34,7 @@ pub struct CleanupReport {
 /// For the launcher, before and after a run. Processes do not need it: each
 /// `Transport::new` already removes all dead nodes.
 pub fn cleanup_stale(prefix: &str) -> Result<CleanupReport> {
+    crate::transport::quiet_iceoryx_log();
     let node_prefix = format!("{prefix}/");
     let belongs = |details: &Option<NodeDetails>| match details {
         _ if prefix.is_empty() => true,
@@ -84,6 +85,7 @@ pub fn cleanup_stale(prefix: &str) -> Result<CleanupReport> {
 ///
 /// The launcher uses it to tell when every process of a run is up.
 pub fn alive_nodes(prefix: &str) -> Result<Vec<String>> {
+    crate::transport::quiet_iceoryx_log();
     let node_prefix = format!("{prefix}/");
     let mut names = Vec::new();
     Node::<ipc::Service>::list(Config::global_config(), |state| {

@@ -138,6 +138,12 @@ impl std::fmt::Debug for Transport {
     }
 }
 
+/// iceoryx2's own log: errors only (its "no config file" notice at every start
+/// is noise here); `IOX2_LOG_LEVEL` overrides.
+pub(crate) fn quiet_iceoryx_log() {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+}
+
 impl Transport {
     /// Creates the node `"{prefix}/{process_name}"`.
     ///
@@ -145,9 +151,7 @@ impl Transport {
     /// or a unique one per test); `process_name` identifies the process in
     /// `iox2 node list` and in [`cleanup_stale`](crate::cleanup_stale).
     pub fn new(process_name: &str, prefix: &str) -> Result<Self> {
-        // iceoryx2's own log: errors only (its "no config file" notice at every
-        // start is noise here); IOX2_LOG_LEVEL overrides.
-        iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+        quiet_iceoryx_log();
         check_name(prefix)?;
         check_name(process_name)?;
         let full_name = format!("{prefix}/{process_name}");

@@ -248,10 +248,16 @@ mod tests {
             l.mocap.push(rec(k, 0, state, state + 10_000, origin));
             l.observer
                 .push(rec(k, origin, origin, origin + 10_000, origin + 12_000));
-            l.controller
-                .push(rec(k, origin, origin + 12_000, origin + 22_000, origin + 24_000));
+            l.controller.push(rec(
+                k,
+                origin,
+                origin + 12_000,
+                origin + 22_000,
+                origin + 24_000,
+            ));
             if k != 3 {
-                l.vehicle.push(rec(k, origin, origin + 24_000, origin + 34_000, 0));
+                l.vehicle
+                    .push(rec(k, origin, origin + 24_000, origin + 34_000, 0));
             }
         }
         l

@@ -189,13 +189,22 @@ pub fn run(phase: &Phase) -> anyhow::Result<PingPongRun> {
             break;
         }
         if start.elapsed() > Duration::from_secs(20) {
-            bail!("the pong process did not answer (see {})", dir.join("pong.log").display());
+            bail!(
+                "the pong process did not answer (see {})",
+                dir.join("pong.log").display()
+            );
         }
         std::thread::sleep(Duration::from_millis(2));
     }
     // Warm up, then the paced series, then back to back.
     let period = Duration::from_secs_f64(1.0 / plan.rate_hz);
-    series(&mut ping, plan.warmup, Some(period), &mut scratch.0, &mut scratch.1)?;
+    series(
+        &mut ping,
+        plan.warmup,
+        Some(period),
+        &mut scratch.0,
+        &mut scratch.1,
+    )?;
     let cpu0 = group.cpu_times();
     let (sent, lost) = series(
         &mut ping,

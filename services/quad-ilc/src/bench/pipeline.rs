@@ -21,7 +21,13 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// The processes, in start order (consumers first), and the stage each plays.
-pub const PROCESSES: [&str; 5] = ["learner", "controller", "observer", "mocap-feed", "plant-sim"];
+pub const PROCESSES: [&str; 5] = [
+    "learner",
+    "controller",
+    "observer",
+    "mocap-feed",
+    "plant-sim",
+];
 
 /// Longest wait for the first vehicle state.
 const START_TIMEOUT: Duration = Duration::from_secs(30);
@@ -45,8 +51,7 @@ pub fn run(phase: &Phase) -> anyhow::Result<PipelineRun> {
     let logs_dir = phase.dir("logs");
     let latency_dir = phase.dir("latency");
     for dir in [&logs_dir, &latency_dir] {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create {}", dir.display()))?;
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     cleanup_stale(&prefix).context("cleaning up stale iceoryx2 resources")?;
     let log_of = |name: &str| latency_dir.join(format!("{name}.csv"));

@@ -180,7 +180,8 @@ pub fn write_json(
     };
     let path = plan.out.join("bench.json");
     let text = serde_json::to_string_pretty(&doc)?;
-    std::fs::write(&path, text + "\n").with_context(|| format!("cannot write {}", path.display()))?;
+    std::fs::write(&path, text + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(path)
 }
 
@@ -303,24 +304,36 @@ pub fn write_plots(
         let color = |k: usize| PALETTE[(4 * i + k) % PALETTE.len()];
         latency = latency
             .series(
-                Series::new(format!("iceoryx2 pipeline, mocap → vehicle ({s})"), r.pipeline.end_to_end.ccdf_us())
-                    .color(color(0))
-                    .width(3),
+                Series::new(
+                    format!("iceoryx2 pipeline, mocap → vehicle ({s})"),
+                    r.pipeline.end_to_end.ccdf_us(),
+                )
+                .color(color(0))
+                .width(3),
             )
             .series(
-                Series::new(format!("UDP chain, mocap → vehicle ({s})"), r.udp.end_to_end.ccdf_us())
-                    .color(color(1))
-                    .width(3),
+                Series::new(
+                    format!("UDP chain, mocap → vehicle ({s})"),
+                    r.udp.end_to_end.ccdf_us(),
+                )
+                .color(color(1))
+                .width(3),
             )
             .series(
-                Series::new(format!("iceoryx2 one way, paced ({s})"), r.ipc.paced_one_way.ccdf_us())
-                    .color(color(2))
-                    .dashed(true),
+                Series::new(
+                    format!("iceoryx2 one way, paced ({s})"),
+                    r.ipc.paced_one_way.ccdf_us(),
+                )
+                .color(color(2))
+                .dashed(true),
             )
             .series(
-                Series::new(format!("iceoryx2 one way, back to back ({s})"), r.ipc.hot_one_way.ccdf_us())
-                    .color(color(3))
-                    .dashed(true),
+                Series::new(
+                    format!("iceoryx2 one way, back to back ({s})"),
+                    r.ipc.hot_one_way.ccdf_us(),
+                )
+                .color(color(3))
+                .dashed(true),
             );
     }
     let mut written = Vec::new();
@@ -352,8 +365,16 @@ pub fn write_plots(
         {
             let color = PALETTE[k % PALETTE.len()];
             hops = hops
-                .series(Series::new(format!("{name} iceoryx2"), ipc).color(color).width(3))
-                .series(Series::new(format!("{name} UDP"), udp).color(color).dashed(true));
+                .series(
+                    Series::new(format!("{name} iceoryx2"), ipc)
+                        .color(color)
+                        .width(3),
+                )
+                .series(
+                    Series::new(format!("{name} UDP"), udp)
+                        .color(color)
+                        .dashed(true),
+                );
         }
         let (svg, png) = hops.write(&plan.out.join("hops"))?;
         written.extend([svg, png]);

@@ -82,7 +82,9 @@ pub fn put_header(buf: &mut [u8], h: &Header) {
 /// Reads the header written by [`put_header`]; `None` for a short datagram.
 pub fn get_header(buf: &[u8]) -> Option<Header> {
     let word = |i: usize| -> Option<u64> {
-        Some(u64::from_le_bytes(buf.get(8 * i..8 * i + 8)?.try_into().ok()?))
+        Some(u64::from_le_bytes(
+            buf.get(8 * i..8 * i + 8)?.try_into().ok()?,
+        ))
     };
     Some(Header {
         seq: word(0)?,
@@ -263,10 +265,14 @@ pub fn run(phase: &Phase) -> anyhow::Result<UdpRun> {
             .spawn(move || send_states(socket, loopback(mocap_port), period, &stop))?
     };
     let receiver = {
-        let rx = Receiver::new(vehicle, Duration::from_micros(phase.spin_us_for("plant-sim")))?;
+        let rx = Receiver::new(
+            vehicle,
+            Duration::from_micros(phase.spin_us_for("plant-sim")),
+        )?;
+        let stop = stop.clone();
         std::thread::Builder::new()
             .name("udp-vehicle-recv".into())
-            .spawn(move || receive_commands(rx, lifetime))?
+            .spawn(move || receive_commands(rx, lifetime, &stop))?
     };
 
     let measured = (|| -> anyhow::Result<((u64, u64), Vec<CpuUse>)> {
@@ -280,7 +286,9 @@ pub fn run(phase: &Phase) -> anyhow::Result<UdpRun> {
         Ok(((t0, t1), cpu_use(&cpu0, &cpu1)))
     })();
     stop.store(true, Ordering::SeqCst);
-    let sent = sender.join().map_err(|_| anyhow::anyhow!("UDP sender panicked"))?;
+    let sent = sender
+        .join()
+        .map_err(|_| anyhow::anyhow!("UDP sender panicked"))?;
     let vehicle_log = receiver
         .join()
         .map_err(|_| anyhow::anyhow!("UDP receiver panicked"))?;
@@ -348,15 +356,25 @@ fn send_states(
     Ok(())
 }
 
-/// The vehicle's receiving side: records every command until the stop datagram.
-fn receive_commands(mut rx: Receiver, lifetime: Duration) -> anyhow::Result<Vec<LatencyRecord>> {
+/// The vehicle's receiving side: records every command until the stop
+/// datagram (or, once stopping, until the chain has been silent for a second).
+fn receive_commands(
+    mut rx: Receiver,
+    lifetime: Duration,
+    stop: &AtomicBool,
+) -> anyhow::Result<Vec<LatencyRecord>> {
     let mut records = Vec::with_capacity(LatencyLog::CAPACITY);
     let mut buf = [0u8; 4096];
     let end = Instant::now() + lifetime;
+    let mut last = Instant::now();
     while Instant::now() < end {
         let Some(n) = rx.recv(&mut buf)? else {
+            if stop.load(Ordering::SeqCst) && last.elapsed() > Duration::from_secs(1) {
+                break;
+            }
             continue;
         };
+        last = Instant::now();
         let received = mono_ns();
         let Some(header) = get_header(&buf[..n]) else {
             continue;
@@ -404,7 +422,10 @@ mod tests {
         let back = get_header(&buf).unwrap();
         assert_eq!((back.seq, back.tick, back.time_s), (1, 2, 0.25));
         assert!(back.capture_time_s.is_nan());
-        assert_eq!((back.origin_mono_ns, back.publish_mono_ns), (7, u64::MAX - 1));
+        assert_eq!(
+            (back.origin_mono_ns, back.publish_mono_ns),
+            (7, u64::MAX - 1)
+        );
         assert!(get_header(&buf[..40]).is_none());
     }
 }

@@ -137,11 +137,13 @@ where
     DB: DrawingBackend,
     DB::ErrorType: 'static,
 {
-    let sets = [Some(nominal), setpoint.as_ref().map(|s| s.1.as_slice())]
-        .into_iter()
-        .chain([first, last].iter().map(|s| s.as_ref().map(|s| s.1.as_slice())))
-        .flatten();
-    let (x0, x1, y0, y1) = bounds(sets);
+    let sets = [
+        Some(nominal),
+        setpoint.as_ref().map(|s| s.1.as_slice()),
+        first.as_ref().map(|s| s.1.as_slice()),
+        last.as_ref().map(|s| s.1.as_slice()),
+    ];
+    let (x0, x1, y0, y1) = bounds(sets.into_iter().flatten());
     // Equal scales on both axes; room at the top for the legend.
     let (w, h) = root.dim_in_pixel();
     let (plot_w, plot_h) = (w as f64 - 130.0, h as f64 - 160.0);

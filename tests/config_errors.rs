@@ -1,0 +1,83 @@
+//! Bad configuration: every malformed, unknown or out-of-range key gives a
+//! one-line error naming the key (and the accepted range), exit code 2, no panic.
+
+use quad_ilc_test_support as support;
+use std::process::Command;
+
+/// (config text, what the one error line must contain)
+const BAD: &[(&str, &[&str])] = &[
+    ("[plant\nseed = 1\n", &["bad.toml"]),
+    ("[wobble]\nx = 1\n", &["wobble"]),
+    ("[plant]\nwobble = 1\n", &["wobble", "bad.toml:"]),
+    ("[experiment]\niterations = \"many\"\n", &["iterations"]),
+    ("[experiment]\nschedule = \"zigzag\"\n", &["zigzag"]),
+    ("[experiment]\nlambda = -1.0\n", &["experiment.lambda", "accepted"]),
+    ("[experiment]\nlambda = nan\n", &["experiment.lambda"]),
+    ("[experiment]\nschedule = \"ramp\"\nlambda_start = 0.9\nlambda_end = 0.8\n", &["experiment.lambda_end"]),
+    ("[learning]\nharmonics = 0\n", &["learning.harmonics", "1..=32"]),
+    ("[learning]\nharmonics = 33\n", &["learning.harmonics"]),
+    ("[learning]\nstep_size = 2.5\n", &["learning.step_size"]),
+    ("[learning]\nstep_size = \"fast\"\n", &["fast"]),
+    ("[plant]\nmodel = \"toy\"\n", &["toy"]),
+    ("[plant]\nrate_hz = 1500\n", &["plant.rate_hz"]),
+    ("[plant]\nthrust_gain = 0\n", &["plant.thrust_gain"]),
+    ("[mocap]\nrate_hz = 300\n", &["mocap.rate_hz"]),
+    ("[mocap]\nlatency_s = -0.1\n", &["mocap.latency_s"]),
+    ("[observer]\nbandwidth_rad_s = 0\n", &["observer.bandwidth_rad_s"]),
+    ("[controller]\ntau_xy_s = 0\n", &["controller.tau_xy_s"]),
+    ("[controller]\nthrust_max_mps2 = 5\n", &["controller.thrust_max_mps2"]),
+    ("[safety]\nguard_step_reduction = 1.5\n", &["safety.guard_step_reduction"]),
+    ("[maneuver]\nlength_m = -1.0\n", &["length_m"]),
+    ("[maneuver]\nthrust_max_mps2 = 9.0\n", &["thrust_max_mps2"]),
+    ("[launch]\nclock = \"sundial\"\n", &["sundial"]),
+];
+
+fn run(args: &[&str]) -> (Option<i32>, String) {
+    let out = Command::new(support::bin("quad-ilc")).args(args).output().expect("quad-ilc runs");
+    (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+#[test]
+fn every_bad_config_is_one_line_naming_the_key_and_exit_2() {
+    let (_, dir) = support::unique("cfg");
+    let mut failures = Vec::new();
+    for (text, needles) in BAD {
+        let path = support::write_config(&dir, "bad.toml", text);
+        let out = dir.join("out");
+        for sub in ["simulate", "launch"] {
+            let (code, stderr) = run(&[sub, "--config", path.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+            let lines: Vec<&str> = stderr.lines().collect();
+            let ok = code == Some(2)
+                && lines.len() == 1
+                && !stderr.contains("panicked")
+                && needles.iter().all(|n| lines[0].contains(n));
+            if !ok {
+                failures.push(format!("{sub} with {text:?}: exit {code:?}, stderr {stderr:?}"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
+fn a_missing_config_file_is_one_line_and_exit_2() {
+    let (code, stderr) = run(&["simulate", "--config", "/nonexistent/x.toml", "--out", "/tmp/unused"]);
+    assert_eq!(code, Some(2));
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("/nonexistent/x.toml"));
+}
+
+#[test]
+fn every_launch_config_in_the_repository_is_valid() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("launch");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&root).unwrap().flatten() {
+        let p = entry.path();
+        if p.extension().is_some_and(|e| e == "toml") {
+            let text = std::fs::read_to_string(&p).unwrap();
+            quad_ilc::config::Config::from_toml(&text, &p.display().to_string()).unwrap_or_else(|e| panic!("{e}"));
+            n += 1;
+        }
+    }
+    assert!(n >= 3);
+}
