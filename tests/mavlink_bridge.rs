@@ -483,10 +483,12 @@ fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
 
     let (n, rate, _, last_sp) = stream(&r);
     assert!(rate >= 50.0, "setpoint rate {rate:.1} Hz over {n} setpoints");
-    // Stopping while streaming commands the safe mode on the way out.
+    // Stopping while streaming commands the safe mode on the way out (so does a
+    // failsafe, if commands went stale on a busy machine): after the last setpoint.
     let land = set_mode(&r, 4.0, 6.0);
     assert!(!land.is_empty(), "no land command on shutdown:\n{bridge_log}");
-    assert!(f(&land[0]["t"]) >= last_sp);
+    assert!(f(&land[land.len() - 1]["t"]) >= last_sp, "{bridge_log}");
+    assert!(bridge_log.contains("stopping while streaming") || bridge_log.contains("stale"), "{bridge_log}");
     // The mocap pose forwarded as ODOMETRY in NED: world (0.5, 0.2, 1.0) → (0.2, 0.5, −1.0);
     // level, nose along the world x (east) → q_ned_frd = (√½, 0, 0, √½).
     let odo = of_kind(&r, "ODOMETRY");

@@ -54,7 +54,7 @@ fn controller_step(c: &mut Criterion) {
 fn observer_update(c: &mut Criterion) {
     let mut observer = Observer::new(ObserverConfig::default(), RATE_HZ, false);
     let mut tick = 0u64;
-    let mut frame = |tick: u64| {
+    let frame = |tick: u64| {
         let t = tick as f64 / RATE_HZ;
         MocapSample {
             header: Header::new(tick, tick, t, t),

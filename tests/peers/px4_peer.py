@@ -40,8 +40,17 @@ POSITION_NED = (1.0, 2.0, -3.0)
 VELOCITY_NED = (0.5, -0.25, 0.1)
 
 
+def plain(v):
+    """JSON has no NaN (ODOMETRY's unknown fields are NaN): null instead."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, (list, tuple)):
+        return [plain(x) for x in v]
+    return v
+
+
 def record(msg, t):
-    d = msg.to_dict()
+    d = {k: plain(v) for k, v in msg.to_dict().items()}
     d["t"] = t
     d["src_system"] = msg.get_srcSystem()
     d["src_component"] = msg.get_srcComponent()

@@ -11,7 +11,7 @@ use clap::Parser;
 use quad_ilc::config::{ClockMode, Config};
 use quad_ilc::experiment::ControllerStage;
 use quad_ilc::maneuver::FigureEight;
-use quad_ilc::msg::{
+use quad_ilc::msg::{self, 
     Command, Correction, LearnerStatus, PeriodBoundary, SetpointSample, StateEstimate,
 };
 use quad_ilc_service::{
@@ -99,6 +99,7 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
     status_waiter.attach(&statuses)?;
     tracing::info!(?clock, "controller running");
     let mut stale_reported = false;
+    let mut rejected = 0u64;
     loop {
         let wake = waiter.wait(Duration::from_secs(1))?;
         if wake.shutdown() {
@@ -115,6 +116,11 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
         while let Some(est) = estimates.try_recv()? {
             let received = mono_ns();
             stale_reported = false;
+            if !(msg::all_finite(&est.position) && msg::all_finite(&est.velocity) && msg::all_finite(&est.attitude)) {
+                // The stage falls back on such an estimate; count and report it.
+                rejected += 1;
+                tracing::warn!(tick = est.header.tick, rejected, "estimate with non-finite values: flying the fallback");
+            }
             if let Some(boundary) = stage.begin_tick(&est) {
                 let mut b = boundary;
                 b.header.publish_mono_ns = mono_ns();

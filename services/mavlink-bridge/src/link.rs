@@ -33,7 +33,7 @@ impl std::fmt::Debug for Link {
 #[derive(Debug)]
 pub enum Received {
     /// A parsed message.
-    Message(MavHeader, MavMessage),
+    Message(MavHeader, Box<MavMessage>),
     /// The connection ended (TCP closed, serial device gone); no more messages.
     Closed(String),
 }
@@ -95,7 +95,7 @@ fn receive(conn: &Conn, tx: &mpsc::Sender<Received>) {
     loop {
         match conn.recv() {
             Ok((header, message)) => {
-                if tx.send(Received::Message(header, message)).is_err() {
+                if tx.send(Received::Message(header, Box::new(message))).is_err() {
                     return;
                 }
             }

@@ -101,6 +101,7 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
 
     let mut last_command = Instant::now();
     let mut in_failsafe = false;
+    let mut rejected = 0u64;
     let mut hold = Vec3::zeros();
     for tick in 0u64.. {
         let t = tick_time(tick, rate);
@@ -133,7 +134,13 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
                         return Ok(());
                     }
                 };
-                plant.apply(&cmd);
+                if cmd.thrust_mps2.is_finite() && msg::all_finite(&cmd.body_rates) && msg::all_finite(&cmd.setpoint_position) {
+                    plant.apply(&cmd);
+                } else {
+                    rejected += 1;
+                    tracing::warn!(tick, rejected, "rejected a command with non-finite values; flying the failsafe for this tick");
+                    plant.apply(&failsafe_command(&failsafe_law, &state, &msg::vec3(state.position)));
+                }
             }
             Some(key) => {
                 // Real time: take commands as they come until the next tick.
@@ -152,7 +159,8 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
                             last_command = Instant::now();
                             plant.apply(&c);
                         } else {
-                            tracing::warn!(tick, "rejected a command with non-finite values");
+                            rejected += 1;
+                            tracing::warn!(tick, rejected, "rejected a command with non-finite values");
                         }
                     }
                     if wake.ticked(key) {

@@ -293,6 +293,8 @@ impl LineChart {
             .label_style((FAMILY, 14))
             .axis_desc_style((FAMILY, 16))
             .light_line_style(RGBColor(235, 235, 235))
+            .x_label_formatter(&|v| tick_label(*v))
+            .y_label_formatter(&|v| tick_label(*v))
             .draw()
             .map_err(plot_error)?;
         let log = (self.x_scale == Scale::Log, self.y_scale == Scale::Log);
@@ -372,6 +374,25 @@ fn axis_range<'a>(
     }
 }
 
+/// A short axis label: `10`, `2.5`, `0.001`, `1e-5`, `2e6`.
+fn tick_label(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 {
+        "0".into()
+    } else if !(1e-3..1e6).contains(&a) {
+        let s = format!("{v:.0e}");
+        if s.parse::<f64>().is_ok_and(|r| (r - v).abs() <= 1e-9 * a) {
+            s
+        } else {
+            format!("{v:.2e}")
+        }
+    } else {
+        let s = format!("{v:.4}");
+        let s = s.trim_end_matches('0').trim_end_matches('.');
+        s.to_string()
+    }
+}
+
 /// Registers the committed font as every style of [`FAMILY`], once.
 fn register_fonts() -> anyhow::Result<()> {
     static DONE: OnceLock<Result<(), String>> = OnceLock::new();
@@ -409,6 +430,16 @@ mod tests {
             (y.0 - 0.01).abs() < 1e-12 && (y.1 - 1.0).abs() < 1e-12,
             "{y:?}"
         );
+    }
+
+    #[test]
+    fn tick_labels_are_short() {
+        assert_eq!(tick_label(10.0), "10");
+        assert_eq!(tick_label(2.5), "2.5");
+        assert_eq!(tick_label(0.001), "0.001");
+        assert_eq!(tick_label(1e-5), "1e-5");
+        assert_eq!(tick_label(100000.0), "100000");
+        assert_eq!(tick_label(0.0), "0");
     }
 
     #[test]

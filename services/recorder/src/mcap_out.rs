@@ -90,9 +90,11 @@ impl McapOut {
     ) -> Result<Self, RecordError> {
         let file = File::create(path).map_err(|e| RecordError::io(path, e))?;
         // One compression thread: the same bytes on every machine, and the
-        // control loop keeps the other core.
+        // control loop keeps the other core. Level 1: JSON compresses ~4× at
+        // the fastest level already.
         let mut writer = WriteOptions::new()
             .compression(Some(Compression::Zstd))
+            .compression_level(1)
             .compression_threads(0)
             .profile("")
             .create(BufWriter::with_capacity(1 << 20, file))?;

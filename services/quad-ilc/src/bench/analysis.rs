@@ -78,6 +78,9 @@ pub struct ChainResult {
     pub samples: u64,
     /// `expected − samples`.
     pub lost: u64,
+    /// Ticks the window should have held at the nominal rate but the vehicle
+    /// never ran (a late timer coalesces missed periods).
+    pub skipped: u64,
     /// Origin → vehicle receive.
     pub end_to_end: Dist,
     /// The hops in chain order.
@@ -214,10 +217,12 @@ pub fn analyse(logs: &ChainLogs, window: (u64, u64), period_ns: u64) -> ChainRes
     }
 
     let samples = t_vehicle.len() as u64;
+    let nominal = ((t1.saturating_sub(t0)) as f64 / period_ns.max(1) as f64).round() as u64;
     ChainResult {
         expected,
         samples,
         lost: expected.saturating_sub(samples),
+        skipped: nominal.saturating_sub(expected),
         end_to_end,
         hops,
         jitter,
@@ -265,8 +270,8 @@ mod tests {
 
     #[test]
     fn hops_end_to_end_loss_and_jitter_by_hand() {
-        let r = analyse(&logs(), (0, u64::MAX), 5_000_000);
-        assert_eq!((r.expected, r.samples, r.lost), (5, 4, 1));
+        let r = analyse(&logs(), (1_000_000, 21_012_000), 5_000_000);
+        assert_eq!((r.expected, r.samples, r.lost, r.skipped), (5, 4, 1, 0));
         let e2e = r.end_to_end.stats_us();
         assert_eq!((e2e.count, e2e.min, e2e.max), (4, 34.0, 34.0));
         let names: Vec<&str> = r.hops.iter().map(|h| h.name.as_str()).collect();

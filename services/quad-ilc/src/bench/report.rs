@@ -10,12 +10,14 @@
 //! runs: [ run, … ]   one per strategy, in order
 //!
 //! run = strategy, spin_us, spin_processes,
-//!       samples, lost, expected,              commands received / missing / ticks in window
+//!       samples, lost, expected, skipped_ticks   commands received / missing / ticks
+//!                                             run in the window / ticks the vehicle never ran
 //!       end_to_end_us, hops [ {name, kind, from, to, in_end_to_end, lost, …stats} ],
 //!       jitter_us (|interval − period|), period_actual_us,
 //!       cpu_time_s {process: s}, cpu_percent {process: % of one core in the window},
 //!       learner_update_us,
-//!       udp_samples, udp_lost, udp_expected, udp_end_to_end_us, udp_hops, udp_jitter_us,
+//!       udp_samples, udp_lost, udp_expected, udp_skipped_ticks, udp_end_to_end_us, udp_hops,
+//!       udp_jitter_us,
 //!       udp_cpu_time_s, udp_cpu_percent,
 //!       ipc_floor_us (one way, back to back), ipc_floor_rtt_us,
 //!       ipc_paced_us (one way, one ping per period), ipc_paced_rtt_us, ipc_samples, ipc_lost
@@ -55,6 +57,7 @@ struct RunJson {
     samples: u64,
     lost: u64,
     expected: u64,
+    skipped_ticks: u64,
     end_to_end_us: Stats,
     hops: Vec<HopJson>,
     jitter_us: Stats,
@@ -65,6 +68,7 @@ struct RunJson {
     udp_samples: u64,
     udp_lost: u64,
     udp_expected: u64,
+    udp_skipped_ticks: u64,
     udp_end_to_end_us: Stats,
     udp_hops: Vec<HopJson>,
     udp_jitter_us: Stats,
@@ -134,6 +138,7 @@ fn run_json(plan: &Plan, r: &StrategyResult) -> RunJson {
         samples: r.pipeline.samples,
         lost: r.pipeline.lost,
         expected: r.pipeline.expected,
+        skipped_ticks: r.pipeline.skipped,
         end_to_end_us: r.pipeline.end_to_end.stats_us(),
         hops: hops_json(&r.pipeline),
         jitter_us: r.pipeline.jitter.stats_us(),
@@ -144,6 +149,7 @@ fn run_json(plan: &Plan, r: &StrategyResult) -> RunJson {
         udp_samples: r.udp.samples,
         udp_lost: r.udp.lost,
         udp_expected: r.udp.expected,
+        udp_skipped_ticks: r.udp.skipped,
         udp_end_to_end_us: r.udp.end_to_end.stats_us(),
         udp_hops: hops_json(&r.udp),
         udp_jitter_us: r.udp.jitter.stats_us(),
@@ -276,6 +282,15 @@ pub fn print_table(plan: &Plan, machine: &Machine, results: &[StrategyResult]) {
         cpu_line("pipeline", &r.pipeline_cpu, window);
         cpu_line("UDP relays", &r.udp_cpu, window);
         cpu_line("ping-pong", &r.ipc.cpu, window);
+        for (name, c) in [("pipeline", &r.pipeline), ("UDP chain", &r.udp)] {
+            if c.skipped > 0 {
+                println!(
+                    "  {name}: the vehicle ran {} of the {} ticks of the window (late timer)",
+                    c.expected,
+                    c.expected + c.skipped
+                );
+            }
+        }
         if r.ipc.lost > 0 {
             println!("  ping-pong: {} of {} pongs lost", r.ipc.lost, r.ipc.sent);
         }

@@ -57,7 +57,8 @@ impl Dist {
         if self.count() == 0 {
             return Stats::default();
         }
-        let q = |q: f64| self.hist.value_at_quantile(q) as f64 / 1e3;
+        // Quantiles are bucket tops: never report one above the exact maximum.
+        let q = |q: f64| self.hist.value_at_quantile(q).min(self.max) as f64 / 1e3;
         Stats {
             count: self.count(),
             min: self.min as f64 / 1e3,

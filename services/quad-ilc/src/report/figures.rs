@@ -168,7 +168,8 @@ where
         .y_desc("p₂ (m)")
         .label_style(font(20))
         .axis_desc_style(font(24))
-        .light_line_style(RGBColor(235, 235, 235))
+        .light_line_style(RGBColor(238, 238, 238))
+        .max_light_lines(4)
         .draw()?;
     chart
         .draw_series(DottedLineSeries::new(
@@ -240,8 +241,9 @@ fn log_range(values: impl Iterator<Item = f64>, floor: f64) -> (f64, f64) {
     if hi <= 0.0 {
         return (floor, 1.0);
     }
-    let lo = 10f64.powf(lo.max(floor).log10().floor());
-    let hi = 10f64.powf((hi * 1.2).log10().ceil());
+    // Whole decades, a little wider so the end labels are drawn.
+    let lo = 10f64.powf(lo.max(floor).log10().floor()) * 0.98;
+    let hi = 10f64.powf((hi * 1.2).log10().ceil()) * 1.02;
     (lo, hi.max(lo * 10.0))
 }
 
@@ -262,7 +264,8 @@ where
         .margin(20)
         .x_label_area_size(60)
         .y_label_area_size(90)
-        .build_cartesian_2d(-0.5..x_max + 0.5, (lo..hi).log_scale())?;
+        // Room on the right for the legend.
+        .build_cartesian_2d(-0.5..x_max * 1.2 + 2.0, (lo..hi).log_scale())?;
     chart
         .configure_mesh()
         .x_desc("iteration")
@@ -271,7 +274,8 @@ where
         .axis_desc_style(font(24))
         .y_label_formatter(&|v| log_label(*v))
         .x_label_formatter(&|v| format!("{v:.0}"))
-        .light_line_style(RGBColor(235, 235, 235))
+        .light_line_style(RGBColor(238, 238, 238))
+        .max_light_lines(4)
         .draw()?;
     // Changes of λ: a dashed vertical line where the first iteration at the new speed is.
     for pair in rows.windows(2) {
@@ -355,7 +359,8 @@ where
         .label_style(font(20))
         .axis_desc_style(font(24))
         .y_label_formatter(&|v| log_label(*v))
-        .light_line_style(RGBColor(235, 235, 235))
+        .light_line_style(RGBColor(238, 238, 238))
+        .max_light_lines(4)
         .draw()?;
     let floor = lo * 1.0001;
     for (label, color, width, points) in series {
@@ -445,7 +450,7 @@ pub fn write_all(
         nominal,
         setpoint: last_distinct.map(|l| {
             (
-                format!("set point p̂, {}", describe(l)),
+                format!("set point, {}", describe(l)),
                 xy(l.samples.iter().map(|s| s.setpoint_position)),
             )
         }),

@@ -3,7 +3,7 @@
 use super::{Collector, RunInfo};
 use quad_ilc::config::ScheduleKind;
 use quad_ilc::dynamics::PlantModel;
-use quad_ilc::learning::IterationRecord;
+use quad_ilc::learning::{IterationRecord, StepSize};
 use quad_ilc::maneuver::FigureEight;
 use quad_ilc::msg::Correction;
 use quad_ilc_recorder::json::max_norm;
@@ -100,12 +100,15 @@ pub fn report(
     };
     let _ = writeln!(
         s,
-        "- configuration: `{}` ({})\n- run: {}\n- schedule: {schedule}; N = {} harmonics; step size {:?}\n- plant: {plant} model, seed {}; control at {} Hz",
+        "- configuration: `{}` ({})\n- run: {}\n- schedule: {schedule}; N = {} harmonics; step size {}\n- plant: {plant} model, seed {}; control at {} Hz",
         info.config_path.display(),
         if info.finished { "schedule completed" } else { "**stopped before the schedule completed**" },
         info.mode,
         cfg.learning.harmonics,
-        cfg.learning.step_size,
+        match cfg.learning.step_size {
+            StepSize::Paper => "γ of eq. (30)".to_string(),
+            StepSize::Constant(g) => format!("γ = {g}"),
+        },
         cfg.plant.seed,
         cfg.experiment.control_rate_hz,
     );

@@ -1,0 +1,157 @@
+//! Bad samples never reach the control law, and mismatched builds refuse to connect.
+#![allow(unsafe_code)] // the ZeroCopySend derive of the fake message type
+
+use iceoryx2::prelude::ZeroCopySend;
+use quad_ilc::config::ClockMode;
+use quad_ilc::msg::{Command, Header, MocapSample, PeriodBoundary, SetpointSample, StateEstimate};
+use quad_ilc_service::{topic_options, topics};
+use quad_ilc_test_support as support;
+use quad_ilc_transport::{TopicOptions, Transport};
+use std::process::{Command as Process, Stdio};
+use std::time::{Duration, Instant};
+use support::Guard;
+
+fn service(name: &str, prefix: &str, dir: &std::path::Path) -> (Guard, std::path::PathBuf) {
+    let log_path = dir.join(format!("{name}.log"));
+    let log = std::fs::File::create(&log_path).unwrap();
+    let child = Process::new(support::bin(name))
+        .args(["--prefix", prefix, "--clock", "real-time"])
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    (Guard(Some(child)), log_path)
+}
+
+fn rt(topic: &str) -> TopicOptions {
+    topic_options(topic, ClockMode::RealTime)
+}
+
+fn mocap(tick: u64, x: f64) -> MocapSample {
+    let t = tick as f64 * 0.005;
+    MocapSample {
+        header: Header::new(tick, tick, t, t),
+        frame: tick,
+        position: [x, 0.0, 1.5],
+        attitude: [1.0, 0.0, 0.0, 0.0],
+        tracked: 1,
+        reserved: 0,
+    }
+}
+
+#[test]
+fn observer_rejects_non_finite_mocap_samples() {
+    let (prefix, dir) = support::unique("badmocap");
+    let t = Transport::new("test", &prefix).unwrap();
+    let publisher = t.publisher::<MocapSample>(topics::MOCAP, rt(topics::MOCAP)).unwrap();
+    let estimates = t.subscriber::<StateEstimate>(topics::ESTIMATE, rt(topics::ESTIMATE).with_buffer_size(8)).unwrap();
+    let (_observer, log) = service("observer", &prefix, &dir);
+    let start = Instant::now();
+    while publisher.subscriber_count() < 1 {
+        let _ = publisher.update_connections();
+        assert!(start.elapsed() < Duration::from_secs(20), "observer did not subscribe");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let mut seen = 0;
+    let mut bad = 0;
+    for tick in 0..200u64 {
+        let mut s = mocap(tick, 0.01 * tick as f64);
+        match tick % 10 {
+            3 => s.position[0] = f64::NAN,
+            6 => s.attitude[2] = f64::INFINITY,
+            _ => {}
+        }
+        if tick % 10 == 3 || tick % 10 == 6 {
+            bad += 1;
+        }
+        publisher.send(&s).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        loop {
+            if let Some(e) = estimates.try_recv().unwrap() {
+                assert!(quad_ilc::msg::all_finite(&e.position) && quad_ilc::msg::all_finite(&e.velocity) && quad_ilc::msg::all_finite(&e.attitude), "non-finite estimate at tick {tick}: {e:?}");
+                seen += 1;
+                break;
+            }
+            assert!(Instant::now() < deadline, "no estimate for tick {tick}");
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+    assert_eq!(seen, 200);
+    drop(_observer);
+    let text = std::fs::read_to_string(log).unwrap();
+    let reported = text.matches("rejected a mocap sample").count();
+    assert_eq!(reported, bad, "every bad sample is counted and reported:\n{text}");
+}
+
+#[test]
+fn controller_never_feeds_non_finite_estimates_to_the_control_law() {
+    let (prefix, dir) = support::unique("badest");
+    let t = Transport::new("test", &prefix).unwrap();
+    let publisher = t.publisher::<StateEstimate>(topics::ESTIMATE, rt(topics::ESTIMATE)).unwrap();
+    // The controller waits for two command consumers and the learner's inputs.
+    let commands = t.subscriber::<Command>(topics::COMMAND, rt(topics::COMMAND)).unwrap();
+    let _commands2 = t.subscriber::<Command>(topics::COMMAND, rt(topics::COMMAND)).unwrap();
+    let _setpoints = t.subscriber::<SetpointSample>(topics::SETPOINT, rt(topics::SETPOINT)).unwrap();
+    let _periods = t.subscriber::<PeriodBoundary>(topics::PERIOD, rt(topics::PERIOD)).unwrap();
+    let (_controller, log) = service("controller", &prefix, &dir);
+    let start = Instant::now();
+    while publisher.subscriber_count() < 1 {
+        let _ = publisher.update_connections();
+        assert!(start.elapsed() < Duration::from_secs(20), "controller did not subscribe");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let mut fallbacks = 0;
+    for tick in 0..100u64 {
+        let mut e = StateEstimate {
+            header: Header::new(tick, tick, tick as f64 * 0.005, tick as f64 * 0.005),
+            position: [0.0, 0.75, 1.5],
+            velocity: [0.0; 3],
+            attitude: [1.0, 0.0, 0.0, 0.0],
+            measurement_age_s: 0.0,
+            stale: 0,
+            initialised: 1,
+        };
+        let bad = tick % 7 == 5;
+        if bad {
+            e.velocity[1] = f64::NAN;
+        }
+        publisher.send(&e).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let cmd = loop {
+            if let Some(c) = commands.try_recv().unwrap() {
+                break c;
+            }
+            assert!(Instant::now() < deadline, "no command for tick {tick}");
+            std::thread::sleep(Duration::from_micros(200));
+        };
+        assert!(cmd.thrust_mps2.is_finite() && quad_ilc::msg::all_finite(&cmd.body_rates), "tick {tick}: {cmd:?}");
+        if bad {
+            assert_eq!(cmd.fallback, 1, "a bad estimate makes the controller fall back");
+            fallbacks += 1;
+        }
+    }
+    drop(_controller);
+    let text = std::fs::read_to_string(log).unwrap();
+    assert_eq!(text.matches("estimate with non-finite values").count(), fallbacks, "{text}");
+}
+
+/// Same type name as the real estimate, another layout: what an old build would send.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quad_ilc::StateEstimate.v1")]
+struct OldEstimate {
+    position: [f32; 3],
+}
+
+#[test]
+fn processes_built_with_another_message_layout_refuse_to_connect() {
+    let (prefix, dir) = support::unique("layout");
+    let t = Transport::new("old-build", &prefix).unwrap();
+    let _old = t.publisher::<OldEstimate>(topics::ESTIMATE, rt(topics::ESTIMATE)).unwrap();
+    let (mut controller, log) = service("controller", &prefix, &dir);
+    let (status, _, _) = controller.wait_bounded(Duration::from_secs(20));
+    assert!(!status.success());
+    let text = std::fs::read_to_string(log).unwrap();
+    let line = text.lines().find(|l| l.contains("error")).unwrap_or_default();
+    assert!(line.contains("estimate") && line.contains("does not match"), "clear error naming the topic:\n{text}");
+}

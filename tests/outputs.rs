@@ -1,0 +1,302 @@
+//! Process-level tests of what a run leaves in its output folder (issue 5):
+//! the recording (read back with the `mcap` and `csv` crates, readers this
+//! project did not write), the figures, report.md and the corrections file,
+//! for `simulate` and lockstep `launch`, and `--corrections`.
+//!
+//! Each launch uses its own iceoryx2 prefix and folder and bounds its time.
+
+use quad_ilc_test_support as support;
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::Duration;
+use support::Guard;
+
+const SHORT_FIXED: &str = "[experiment]\nschedule = \"fixed\"\nlambda = 0.7\niterations = 3\n";
+
+const CSV_FILES: [&str; 7] = [
+    "vehicle_state.csv",
+    "mocap.csv",
+    "estimate.csv",
+    "command.csv",
+    "setpoint.csv",
+    "learner_status.csv",
+    "corrections.csv",
+];
+
+fn simulate(config: &Path, out: &Path, extra: &[&str]) -> Output {
+    Command::new(support::bin("quad-ilc"))
+        .args(["simulate", "--config"])
+        .arg(config)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .expect("simulate runs")
+}
+
+fn simulate_ok(config: &Path, out: &Path, extra: &[&str]) {
+    let o = simulate(config, out, extra);
+    assert!(o.status.success(), "simulate failed:\n{}", String::from_utf8_lossy(&o.stderr));
+}
+
+fn launch(config: &Path, out: &Path, prefix: &str, extra: &[&str]) -> (std::process::ExitStatus, String) {
+    let mut c = Command::new(support::bin("quad-ilc"));
+    c.args(["launch", "--config"]).arg(config).arg("--out").arg(out).args(["--prefix", prefix]).args(extra);
+    let mut g = Guard::spawn(&mut c);
+    let (status, _, stderr) = g.wait_bounded(Duration::from_secs(240));
+    (status, stderr)
+}
+
+fn assert_clean(prefix: &str) {
+    let left = support::wait_no_processes(prefix, Duration::from_secs(5));
+    assert!(left.is_empty(), "processes of {prefix} left behind: {left:?}");
+    let files = support::iceoryx_files(prefix);
+    assert!(files.is_empty(), "iceoryx2 resources of {prefix} left behind: {files:?}");
+}
+
+/// The measured iterations of summary.json.
+fn summary(out: &Path) -> Vec<Value> {
+    let v: Value = serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    v["iterations"].as_array().unwrap().clone()
+}
+
+fn norms(v: &Value) -> Vec<f64> {
+    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+}
+
+fn max(v: &[f64]) -> f64 {
+    v.iter().cloned().fold(0.0, f64::max)
+}
+
+/// Reads the MCAP with the `mcap` crate: messages per topic, schema per topic.
+struct Mcap {
+    messages: BTreeMap<String, Vec<Value>>,
+    schemas: BTreeMap<String, (String, String, String)>,
+    metadata: BTreeMap<String, BTreeMap<String, String>>,
+}
+
+fn read_mcap(path: &Path) -> Mcap {
+    let bytes = std::fs::read(path).expect("recording.mcap");
+    let mut m = Mcap { messages: BTreeMap::new(), schemas: BTreeMap::new(), metadata: BTreeMap::new() };
+    for msg in mcap::MessageStream::new(&bytes).expect("valid mcap") {
+        let msg = msg.expect("valid message");
+        let ch = &msg.channel;
+        let schema = ch.schema.as_ref().expect("every channel has a schema");
+        m.schemas.entry(ch.topic.clone()).or_insert_with(|| {
+            (schema.name.clone(), schema.encoding.clone(), ch.message_encoding.clone())
+        });
+        let json: Value = serde_json::from_slice(&msg.data).expect("json message");
+        m.messages.entry(ch.topic.clone()).or_default().push(json);
+    }
+    let summary = mcap::Summary::read(&bytes).expect("summary").expect("summary present");
+    let stats = summary.stats.expect("statistics");
+    let total: usize = m.messages.values().map(Vec::len).sum();
+    assert_eq!(stats.message_count as usize, total);
+    for index in &summary.metadata_indexes {
+        let meta = mcap::read::metadata(&bytes, index).expect("metadata");
+        m.metadata.insert(meta.name.clone(), meta.metadata.clone());
+    }
+    m
+}
+
+fn csv_rows(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let mut r = csv::Reader::from_path(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let header: Vec<String> = r.headers().unwrap().iter().map(str::to_string).collect();
+    let rows: Vec<Vec<String>> =
+        r.records().map(|rec| rec.unwrap().iter().map(str::to_string).collect()).collect();
+    for row in &rows {
+        assert_eq!(row.len(), header.len(), "{}", path.display());
+    }
+    (header, rows)
+}
+
+/// Every output exists, parses and carries the numbers of summary.json.
+fn check_outputs(out: &Path) {
+    let iterations = summary(out);
+    assert!(!iterations.is_empty());
+
+    // MCAP: Foxglove schemas for the poses, the learner status carries the norms.
+    let m = read_mcap(&out.join("recording.mcap"));
+    for topic in ["/vehicle/pose", "/estimate/pose", "/setpoint/pose", "/nominal/pose", "/mocap/pose"] {
+        let (name, enc, msg_enc) = &m.schemas[topic];
+        assert_eq!((name.as_str(), enc.as_str(), msg_enc.as_str()), ("foxglove.PoseInFrame", "jsonschema", "json"), "{topic}");
+    }
+    assert_eq!(m.schemas["/maneuver/nominal_path"].0, "foxglove.PosesInFrame");
+    for (topic, schema) in [
+        ("/vehicle/state", "quad_ilc.VehicleState"),
+        ("/mocap", "quad_ilc.MocapSample"),
+        ("/estimate", "quad_ilc.StateEstimate"),
+        ("/command", "quad_ilc.Command"),
+        ("/setpoint", "quad_ilc.SetpointSample"),
+        ("/learner/status", "quad_ilc.LearnerStatus"),
+        ("/correction", "quad_ilc.Correction"),
+    ] {
+        assert_eq!(m.schemas[topic].0, schema);
+    }
+    let pose = &m.messages["/vehicle/pose"][100];
+    assert_eq!(pose["frame_id"], "world");
+    assert!(pose["pose"]["position"]["x"].is_f64() && pose["pose"]["orientation"]["w"].is_f64());
+    assert!(pose["timestamp"]["sec"].is_u64() && pose["timestamp"]["nsec"].is_u64());
+    let ticks = m.messages["/vehicle/state"].len();
+    for topic in ["/mocap", "/estimate", "/command", "/setpoint", "/vehicle/pose", "/estimate/pose"] {
+        assert_eq!(m.messages[topic].len(), ticks, "{topic}: one message per tick, none lost");
+    }
+    let measured: Vec<&Value> =
+        m.messages["/learner/status"].iter().filter(|s| s["measured"] == true).collect();
+    assert_eq!(measured.len(), iterations.len());
+    for (s, it) in measured.iter().zip(&iterations) {
+        assert_eq!(s["iteration"], it["index"]);
+        assert_eq!(norms(&s["coefficient_norms_m"]), norms(&it["coefficient_norms_m"]));
+        assert_eq!(s["peak_error_m"].as_f64(), it["peak_error_m"].as_f64());
+    }
+    assert_eq!(m.messages["/correction"].len(), iterations.len() - 1, "one correction per update");
+    assert!(m.metadata["quad-ilc.config"]["toml"].contains("[experiment]"));
+    assert_eq!(m.metadata["quad-ilc.recording"]["/vehicle/state lost"], "0");
+
+    // CSV: one file per stream, a header with units, the same norms.
+    for f in CSV_FILES {
+        let (header, rows) = csv_rows(&out.join("csv").join(f));
+        assert_eq!(header[0], "time [s]", "{f}");
+        if f != "learner_status.csv" && f != "corrections.csv" {
+            assert_eq!(rows.len(), ticks, "{f}");
+        }
+    }
+    let (header, rows) = csv_rows(&out.join("csv/learner_status.csv"));
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap_or_else(|| panic!("column {name}"));
+    let measured_rows: Vec<&Vec<String>> = rows.iter().filter(|r| r[col("measured")] == "1").collect();
+    assert_eq!(measured_rows.len(), iterations.len());
+    for (row, it) in measured_rows.iter().zip(&iterations) {
+        let n = norms(&it["coefficient_norms_m"]);
+        for (k, v) in n.iter().enumerate() {
+            assert_eq!(row[col(&format!("E_{k} [m]"))].parse::<f64>().unwrap(), *v);
+        }
+    }
+    assert!(header.contains(&"position.x [m]".to_string()) || csv_rows(&out.join("csv/vehicle_state.csv")).0.contains(&"position.x [m]".to_string()));
+
+    // Figures: SVG and PNG of Fig. 3, Fig. 4 (fixed speed) and the tracking error.
+    for stem in ["fig3_horizontal_plane", "fig4_coefficient_norms", "tracking_error"] {
+        let png = std::fs::read(out.join(format!("figures/{stem}.png"))).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{stem}.png");
+        let svg = std::fs::read_to_string(out.join(format!("figures/{stem}.svg"))).unwrap();
+        assert!(svg.contains("<svg") && svg.contains("<text"), "{stem}.svg has text");
+    }
+
+    // report.md: every iteration's numbers, beside the paper's.
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("| paper |") && report.contains("4.7 s"), "{report}");
+    for it in &iterations {
+        let n = norms(&it["coefficient_norms_m"]);
+        let row = format!(
+            "| {} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            it["index"], it["lambda"].as_f64().unwrap(), it["period_s"].as_f64().unwrap(),
+            it["step_size"].as_f64().unwrap(), 100.0 * max(&n), 100.0 * it["peak_error_m"].as_f64().unwrap()
+        );
+        assert!(report.contains(&row), "report lacks {row}:\n{report}");
+    }
+
+    // corrections.toml: versioned, the last iteration's correction.
+    let corrections = std::fs::read_to_string(out.join("corrections.toml")).unwrap();
+    assert!(corrections.contains("format = \"quad-ilc corrections\"") && corrections.contains("version = 1"));
+    assert!(corrections.contains(&format!("iteration = {}", iterations.len() - 1)), "{corrections}");
+    assert!(corrections.contains("harmonics = 10") && corrections.contains("[maneuver]"));
+}
+
+fn files_of(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn simulate_leaves_a_recording_figures_report_and_corrections_that_carry_its_numbers() {
+    let (_, dir) = support::unique("out-sim");
+    let cfg = support::write_config(&dir, "short.toml", SHORT_FIXED);
+    let out = dir.join("sim");
+    simulate_ok(&cfg, &out, &[]);
+    check_outputs(&out);
+}
+
+#[test]
+fn lockstep_launch_records_the_same_bytes_as_simulate() {
+    let (prefix, dir) = support::unique("out-launch");
+    let cfg = support::write_config(&dir, "short.toml", SHORT_FIXED);
+    simulate_ok(&cfg, &dir.join("sim"), &[]);
+    let (status, stderr) = launch(&cfg, &dir.join("launch"), &prefix, &[]);
+    assert!(status.success(), "launch failed:\n{stderr}");
+    let (sim, run) = (dir.join("sim"), dir.join("launch"));
+    check_outputs(&run);
+    assert!(run.join("logs/recorder.log").exists());
+    assert_eq!(std::fs::read(sim.join("summary.json")).unwrap(), std::fs::read(run.join("summary.json")).unwrap());
+    // The recorder restores the in-process order: the same file, byte for byte.
+    assert!(
+        std::fs::read(sim.join("recording.mcap")).unwrap() == std::fs::read(run.join("recording.mcap")).unwrap(),
+        "recording.mcap differs between simulate and lockstep launch"
+    );
+    for f in CSV_FILES {
+        assert!(
+            std::fs::read(sim.join("csv").join(f)).unwrap() == std::fs::read(run.join("csv").join(f)).unwrap(),
+            "csv/{f} differs"
+        );
+    }
+    for f in files_of(&sim.join("figures")) {
+        let name = f.file_name().unwrap();
+        assert!(std::fs::read(&f).unwrap() == std::fs::read(run.join("figures").join(name)).unwrap(), "{name:?} differs");
+    }
+    assert_eq!(std::fs::read(sim.join("corrections.toml")).unwrap(), std::fs::read(run.join("corrections.toml")).unwrap());
+    assert_clean(&prefix);
+}
+
+#[test]
+fn corrections_from_a_run_start_the_next_one_near_convergence_in_simulate_and_launch() {
+    let (prefix, dir) = support::unique("out-corr");
+    let cfg = support::write_config(&dir, "short.toml", SHORT_FIXED);
+    simulate_ok(&cfg, &dir.join("first"), &[]);
+    let file = dir.join("first/corrections.toml");
+    let file_arg = file.to_str().unwrap();
+    let one = support::write_config(&dir, "one.toml", "[experiment]\nlambda = 0.7\niterations = 1\n");
+    simulate_ok(&one, &dir.join("again"), &["--corrections", file_arg]);
+    let from_zero = max(&norms(&summary(&dir.join("first"))[0]["coefficient_norms_m"]));
+    let resumed = summary(&dir.join("again"));
+    let from_file = max(&norms(&resumed[0]["coefficient_norms_m"]));
+    assert!(from_file < 0.05 * from_zero, "iteration 0 from the file {from_file} m vs from zero {from_zero} m");
+    let report = std::fs::read_to_string(dir.join("again/report.md")).unwrap();
+    assert!(report.contains("started from the corrections in"), "{report}");
+
+    // The controller and the learner start from it too: launch reproduces it.
+    let (status, stderr) = launch(&one, &dir.join("launched"), &prefix, &["--corrections", file_arg]);
+    assert!(status.success(), "launch --corrections failed:\n{stderr}");
+    assert_eq!(
+        std::fs::read(dir.join("again/summary.json")).unwrap(),
+        std::fs::read(dir.join("launched/summary.json")).unwrap()
+    );
+    assert_clean(&prefix);
+}
+
+#[test]
+fn corrections_for_another_harmonic_count_or_maneuver_are_refused_with_exit_2() {
+    let (prefix, dir) = support::unique("out-refuse");
+    let cfg = support::write_config(&dir, "short.toml", "[experiment]\niterations = 1\n");
+    simulate_ok(&cfg, &dir.join("first"), &[]);
+    let file = dir.join("first/corrections.toml");
+    let file_arg = file.to_str().unwrap();
+    let cases = [
+        ("harmonics.toml", "[experiment]\niterations = 1\n[learning]\nharmonics = 5\n", "harmonics"),
+        ("maneuver.toml", "[experiment]\niterations = 1\n[maneuver]\nlength_m = 5.0\n", "another maneuver"),
+    ];
+    for (name, text, needle) in cases {
+        let other = support::write_config(&dir, name, text);
+        let o = simulate(&other, &dir.join("refused"), &["--corrections", file_arg]);
+        assert_eq!(o.status.code(), Some(2), "{name}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(err.lines().count(), 1, "one line: {err}");
+        assert!(err.starts_with("error: ") && err.contains(needle) && err.contains("corrections.toml"), "{err}");
+
+        let (status, stderr) = launch(&other, &dir.join("refused-launch"), &prefix, &["--corrections", file_arg]);
+        assert_eq!(status.code(), Some(2), "launch {name}: {stderr}");
+        assert!(stderr.contains(needle), "{stderr}");
+        assert!(support::pids_with(&prefix).is_empty(), "nothing started");
+    }
+    assert_clean(&prefix);
+}
