@@ -87,3 +87,59 @@ fn vehicle_flies_its_failsafe_when_the_controller_is_killed() {
     let left = support::wait_no_processes(&prefix, Duration::from_secs(5));
     assert!(left.is_empty(), "{left:?}");
 }
+
+#[test]
+fn a_restarted_learner_resumes_from_the_correction_in_force() {
+    use quad_ilc::msg::LearnerStatus;
+    let (prefix, dir) = support::unique("restart");
+    let cfg = support::write_config(&dir, "rt.toml", "[experiment]\niterations = 100\n");
+    let transport = Transport::new("test", &prefix).unwrap();
+    let statuses = transport
+        .subscriber::<LearnerStatus>(topics::LEARNER_STATUS, topic_options(topics::LEARNER_STATUS, ClockMode::RealTime))
+        .unwrap();
+    let mut procs: Vec<(String, Guard)> = Vec::new();
+    for name in ["learner", "controller", "observer", "mocap-feed", "plant-sim"] {
+        procs.push((name.into(), start(name, &cfg, &prefix, &dir)));
+    }
+    let reactor = transport.reactor().unwrap();
+    let mut waiter = reactor.waiter();
+    waiter.attach(&statuses).unwrap();
+    let mut measured = |limit: Duration| -> LearnerStatus {
+        let end = Instant::now() + limit;
+        loop {
+            while let Some(s) = statuses.try_recv().unwrap() {
+                if s.events & LearnerStatus::EVENT_MEASURED != 0 {
+                    return s;
+                }
+            }
+            assert!(Instant::now() < end, "no measured iteration within {limit:?}");
+            waiter.wait(Duration::from_millis(200)).unwrap();
+        }
+    };
+    let max = |s: &LearnerStatus| s.coefficient_norms.iter().cloned().fold(0.0, f64::max);
+    let first = measured(Duration::from_secs(40));
+    assert_eq!(first.iteration, 0);
+    let second = measured(Duration::from_secs(40));
+    assert_eq!(second.iteration, 1);
+    assert!(max(&second) < 0.3 * max(&first));
+    // Kill the learner right after it published correction 2, then start a new one.
+    let i = procs.iter().position(|(n, _)| n == "learner").unwrap();
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(procs[i].1.pid() as i32), nix::sys::signal::Signal::SIGKILL).unwrap();
+    let _ = procs[i].1.wait_bounded(Duration::from_secs(5));
+    procs[i].1 = start("learner", &cfg, &prefix, &dir);
+    let resumed = measured(Duration::from_secs(60));
+    println!(
+        "before the restart: iteration {} max norm {:.4} m; first after: iteration {} max norm {:.4} m",
+        second.iteration,
+        max(&second),
+        resumed.iteration,
+        max(&resumed)
+    );
+    assert!(resumed.iteration >= 2, "iteration count continues: {}", resumed.iteration);
+    assert!(max(&resumed) < 0.3 * max(&first), "no jump after the restart: {}", max(&resumed));
+    let log = std::fs::read_to_string(dir.join("learner.log")).unwrap();
+    assert!(log.contains("resumed from the correction"), "{log}");
+    drop(procs);
+    let left = support::wait_no_processes(&prefix, Duration::from_secs(5));
+    assert!(left.is_empty(), "{left:?}");
+}

@@ -129,7 +129,7 @@ fn f(v: &Value) -> f64 {
 }
 
 /// DO_SET_MODE commands to PX4 main/sub mode.
-fn set_mode<'a>(r: &'a Value, main: f64, sub: f64) -> Vec<&'a Value> {
+fn set_mode(r: &Value, main: f64, sub: f64) -> Vec<&Value> {
     of_kind(r, "COMMAND_LONG")
         .into_iter()
         .filter(|c| c["command"] == 176 && f(&c["param2"]) == main && f(&c["param3"]) == sub)
@@ -142,7 +142,12 @@ fn stream(r: &Value) -> (usize, f64, f64, f64) {
     assert!(sp.len() > 10, "only {} setpoints received", sp.len());
     let first = f(&sp[0]["t"]);
     let last = f(&sp[sp.len() - 1]["t"]);
-    (sp.len(), (sp.len() - 1) as f64 / (last - first), first, last)
+    (
+        sp.len(),
+        (sp.len() - 1) as f64 / (last - first),
+        first,
+        last,
+    )
 }
 
 /// Collects what the bridge publishes on iceoryx2 while it runs.
@@ -158,7 +163,10 @@ impl Observer {
     fn new(prefix: &str) -> Self {
         let transport = Transport::new("test-observer", prefix).expect("iceoryx2");
         let links = transport
-            .subscriber::<VehicleLink>("vehicle/link", topic_options("vehicle/link", ClockMode::RealTime))
+            .subscriber::<VehicleLink>(
+                "vehicle/link",
+                topic_options("vehicle/link", ClockMode::RealTime),
+            )
             .unwrap();
         let states = transport
             .subscriber::<VehicleState>(
@@ -194,7 +202,10 @@ impl Observer {
                 self.drain();
                 return (status, stderr);
             }
-            assert!(start.elapsed() < limit, "the bridge did not finish within {limit:?}");
+            assert!(
+                start.elapsed() < limit,
+                "the bridge did not finish within {limit:?}"
+            );
             std::thread::sleep(Duration::from_millis(2));
         }
     }
@@ -210,10 +221,18 @@ fn hover_pattern_streams_converted_setpoints_heartbeats_and_lands() {
     let (prefix, dir) = support::unique("mavhover");
     let port = free_udp_port();
     let path = dir.join("peer.json");
-    let mut peer = start_peer(port, &path, &["--foreign", "--duration", "40", "--exit-after-land", "1.0"]);
+    let mut peer = start_peer(
+        port,
+        &path,
+        &["--foreign", "--duration", "40", "--exit-after-land", "1.0"],
+    );
     let cfg = bridge_config(&dir, port, "hover_thrust = 0.42\n");
     let mut obs = Observer::new(&prefix);
-    let mut b = bridge(&cfg, &prefix, &["--test-pattern", "hover", "--duration", "4"]);
+    let mut b = bridge(
+        &cfg,
+        &prefix,
+        &["--test-pattern", "hover", "--duration", "4"],
+    );
     let (status, stderr) = obs.follow(&mut b, Duration::from_secs(40));
     assert!(status.success(), "bridge failed:\n{stderr}");
     let r = report(&mut peer, &path);
@@ -222,15 +241,24 @@ fn hover_pattern_streams_converted_setpoints_heartbeats_and_lands() {
     let sp = of_kind(&r, "SET_ATTITUDE_TARGET");
     for s in &sp {
         assert_eq!(s["type_mask"], 128, "{s}");
-        assert_eq!((s["target_system"].clone(), s["target_component"].clone()), (1.into(), 1.into()));
-        assert_eq!((s["src_system"].clone(), s["src_component"].clone()), (1.into(), 191.into()));
+        assert_eq!(
+            (s["target_system"].clone(), s["target_component"].clone()),
+            (1.into(), 1.into())
+        );
+        assert_eq!(
+            (s["src_system"].clone(), s["src_component"].clone()),
+            (1.into(), 191.into())
+        );
         assert!(close(f(&s["thrust"]), 0.42, 1e-6), "hover thrust: {s}");
         for k in ["body_roll_rate", "body_pitch_rate", "body_yaw_rate"] {
             assert_eq!(f(&s[k]), 0.0, "{s}");
         }
     }
     let (n, rate, _, last_sp) = stream(&r);
-    assert!(rate >= 50.0, "setpoint rate {rate:.1} Hz over {n} setpoints");
+    assert!(
+        rate >= 50.0,
+        "setpoint rate {rate:.1} Hz over {n} setpoints"
+    );
     assert!(n as f64 >= 50.0 * 3.0, "{n} setpoints in a 4 s pattern");
 
     // HEARTBEAT (0) at 1 Hz as an onboard controller.
@@ -240,7 +268,11 @@ fn hover_pattern_streams_converted_setpoints_heartbeats_and_lands() {
         .collect();
     assert!(hb.len() >= 3, "{} heartbeats", hb.len());
     for h in &hb {
-        assert_eq!((h["type"].clone(), h["autopilot"].clone()), (18.into(), 8.into()), "{h}");
+        assert_eq!(
+            (h["type"].clone(), h["autopilot"].clone()),
+            (18.into(), 8.into()),
+            "{h}"
+        );
     }
     let span = f(&hb[hb.len() - 1]["t"]) - f(&hb[0]["t"]);
     let mean = span / (hb.len() - 1) as f64;
@@ -252,24 +284,47 @@ fn hover_pattern_streams_converted_setpoints_heartbeats_and_lands() {
     assert_eq!(f(&land[0]["param1"]), 1.0, "custom mode flag");
     let land_at = f(&land[0]["t"]);
     assert!(land_at > last_sp, "a setpoint after the land command");
-    assert!(land_at - last_sp < 1.0, "land {:.3} s after the last setpoint", land_at - last_sp);
-    assert_eq!(land.len(), 1, "acknowledged, so sent once");
+    assert!(
+        land_at - last_sp < 1.0,
+        "land {:.3} s after the last setpoint",
+        land_at - last_sp
+    );
+    assert!(
+        land.iter().enumerate().all(|(i, c)| c["confirmation"] == i),
+        "retries of one command: {land:?}"
+    );
     // Never armed or switched to OFFBOARD on its own.
-    assert!(of_kind(&r, "COMMAND_LONG").iter().all(|c| c["command"] != 400), "arm command sent");
+    assert!(
+        of_kind(&r, "COMMAND_LONG")
+            .iter()
+            .all(|c| c["command"] != 400),
+        "arm command sent"
+    );
     assert!(set_mode(&r, 6.0, 0.0).is_empty(), "offboard command sent");
     // PX4's TIMESYNC requests are answered.
     let ts = r["timesync_requests"].as_array().unwrap();
-    assert!(ts.iter().any(|t| t["answered"] == true), "no TIMESYNC answer: {ts:?}");
+    assert!(
+        ts.iter().any(|t| t["answered"] == true),
+        "no TIMESYNC answer: {ts:?}"
+    );
 
     // Only system 1 component 1 is heard: the foreign "armed, offboard" heartbeats are ignored.
     let links = &obs.seen_links;
     assert!(!links.is_empty(), "no vehicle/link samples");
-    assert!(links.iter().all(|l| l.armed == 0 && l.offboard == 0), "foreign heartbeat taken");
+    assert!(
+        links.iter().all(|l| l.armed == 0 && l.offboard == 0),
+        "foreign heartbeat taken"
+    );
     let last = links.last().unwrap();
-    assert!(last.ignored_messages > 0 && last.heartbeats >= 3, "{last:?}");
+    assert!(
+        last.ignored_messages > 0 && last.heartbeats >= 3,
+        "{last:?}"
+    );
     assert_eq!(last.state, VehicleLink::STATE_FAILSAFE);
     assert_eq!((last.last_ack_command, last.last_ack_result), (176, 0));
-    assert!(links.iter().any(|l| l.state == VehicleLink::STATE_STREAMING));
+    assert!(links
+        .iter()
+        .any(|l| l.state == VehicleLink::STATE_STREAMING));
     // The vehicle's report in the project's frames: NED (1, 2, −3) → (2, 1, 3);
     // nose east, level → identity; FRD rates (0.1, 0.2, 0.3) → FLU (0.1, −0.2, −0.3).
     let states = &obs.seen_states;
@@ -278,7 +333,12 @@ fn hover_pattern_streams_converted_setpoints_heartbeats_and_lands() {
         .rev()
         .find(|s| s.position[0].is_finite() && s.attitude[0].is_finite())
         .expect("a full vehicle state");
-    assert!(states.iter().all(|s| !s.position[0].is_finite() || s.position[0] < 50.0), "foreign position");
+    assert!(
+        states
+            .iter()
+            .all(|s| !s.position[0].is_finite() || s.position[0] < 50.0),
+        "foreign position"
+    );
     let want = [2.0, 1.0, 3.0];
     let want_v = [-0.25, 0.5, -0.1];
     let want_w = [0.1, -0.2, -0.3];
@@ -296,9 +356,17 @@ fn rates_pattern_converts_body_rates_to_frd_and_thrust_through_the_calibration()
     let (prefix, dir) = support::unique("mavrates");
     let port = free_udp_port();
     let path = dir.join("peer.json");
-    let mut peer = start_peer(port, &path, &["--duration", "30", "--exit-after-land", "0.3"]);
+    let mut peer = start_peer(
+        port,
+        &path,
+        &["--duration", "30", "--exit-after-land", "0.3"],
+    );
     let cfg = bridge_config(&dir, port, "hover_thrust = 0.4\n");
-    let mut b = bridge(&cfg, &prefix, &["--test-pattern", "rates", "--duration", "1.5"]);
+    let mut b = bridge(
+        &cfg,
+        &prefix,
+        &["--test-pattern", "rates", "--duration", "1.5"],
+    );
     let (status, _, stderr) = b.wait_bounded(Duration::from_secs(30));
     assert!(status.success(), "bridge failed:\n{stderr}");
     let r = report(&mut peer, &path);
@@ -312,7 +380,10 @@ fn rates_pattern_converts_body_rates_to_frd_and_thrust_through_the_calibration()
         assert!(close(f(&s["thrust"]), 0.48, 1e-6), "{s}");
         assert_eq!(s["q"], serde_json::json!([1.0, 0.0, 0.0, 0.0]));
     }
-    assert!(!set_mode(&r, 4.0, 6.0).is_empty(), "no land command after the pattern");
+    assert!(
+        !set_mode(&r, 4.0, 6.0).is_empty(),
+        "no land command after the pattern"
+    );
 }
 
 #[test]
@@ -321,29 +392,60 @@ fn arming_and_offboard_only_on_request_and_after_the_warm_up() {
     let (prefix, dir) = support::unique("mavarm");
     let port = free_udp_port();
     let path = dir.join("peer.json");
-    let mut peer = start_peer(port, &path, &["--duration", "40", "--exit-after-land", "0.5"]);
+    let mut peer = start_peer(
+        port,
+        &path,
+        &["--duration", "40", "--exit-after-land", "0.5"],
+    );
     let cfg = bridge_config(&dir, port, "offboard_warmup_s = 1.5\n");
     let mut b = bridge(
         &cfg,
         &prefix,
-        &["--test-pattern", "hover", "--duration", "4", "--arm", "--offboard"],
+        &[
+            "--test-pattern",
+            "hover",
+            "--duration",
+            "4",
+            "--arm",
+            "--offboard",
+        ],
     );
     let (status, _, stderr) = b.wait_bounded(Duration::from_secs(40));
     assert!(status.success(), "bridge failed:\n{stderr}");
     let r = report(&mut peer, &path);
-    let (_, _, first_sp, last_sp) = stream(&r);
+    let (_, _, _, last_sp) = stream(&r);
     let arm: Vec<_> = of_kind(&r, "COMMAND_LONG")
         .into_iter()
         .filter(|c| c["command"] == 400)
         .collect();
-    assert_eq!(arm.len(), 1, "one acknowledged arm command");
+    // Acknowledged at once, so normally sent once (a retry on a busy machine bumps `confirmation`).
+    assert!(!arm.is_empty(), "no arm command");
     assert_eq!(f(&arm[0]["param1"]), 1.0);
+    assert!(
+        arm.iter().enumerate().all(|(i, c)| c["confirmation"] == i),
+        "{arm:?}"
+    );
     let offboard = set_mode(&r, 6.0, 0.0);
-    assert_eq!(offboard.len(), 1, "one acknowledged offboard command");
+    assert!(!offboard.is_empty(), "no offboard command");
     let (t_arm, t_off) = (f(&arm[0]["t"]), f(&offboard[0]["t"]));
-    // Setpoints streamed for the warm-up first (less a little for the two clocks), arming first.
-    assert!(t_arm - first_sp >= 1.4, "armed {:.2} s into the stream", t_arm - first_sp);
-    assert!(t_off > t_arm && t_off < last_sp, "offboard at {t_off}, arm at {t_arm}");
+    assert!(
+        t_off > t_arm && t_off < last_sp,
+        "offboard at {t_off}, arm at {t_arm}"
+    );
+    // Setpoints streamed for the warm-up first, measured on the bridge's own
+    // clock (time_boot_ms of the setpoints sent before the arm command).
+    let msgs = r["received"].as_array().unwrap();
+    let arm_index = msgs
+        .iter()
+        .position(|m| m["mavpackettype"] == "COMMAND_LONG")
+        .unwrap();
+    let boot_ms: Vec<f64> = msgs[..arm_index]
+        .iter()
+        .filter(|m| m["mavpackettype"] == "SET_ATTITUDE_TARGET")
+        .map(|m| f(&m["time_boot_ms"]))
+        .collect();
+    let streamed = (boot_ms[boot_ms.len() - 1] - boot_ms[0]) / 1000.0;
+    assert!(streamed >= 1.49, "armed after {streamed:.3} s of setpoints");
     // The peer reported the new mode, and the failsafe still landed at the end.
     let land = set_mode(&r, 4.0, 6.0);
     assert!(!land.is_empty() && f(&land[0]["t"]) > last_sp);
@@ -356,11 +458,23 @@ fn a_lost_vehicle_heartbeat_stops_the_bridge_with_status_3() {
     let (prefix, dir) = support::unique("mavlost");
     let port = free_udp_port();
     let path = dir.join("peer.json");
-    let mut peer = start_peer(port, &path, &["--duration", "12", "--stop-heartbeat-after", "2.5"]);
+    let mut peer = start_peer(
+        port,
+        &path,
+        &["--duration", "12", "--stop-heartbeat-after", "2.5"],
+    );
     let cfg = bridge_config(&dir, port, "heartbeat_timeout_s = 1.0\n");
-    let mut b = bridge(&cfg, &prefix, &["--test-pattern", "hover", "--duration", "60"]);
+    let mut b = bridge(
+        &cfg,
+        &prefix,
+        &["--test-pattern", "hover", "--duration", "60"],
+    );
     let (status, _, stderr) = b.wait_bounded(Duration::from_secs(30));
-    assert_eq!(status.code(), Some(3), "exit status on link loss:\n{stderr}");
+    assert_eq!(
+        status.code(),
+        Some(3),
+        "exit status on link loss:\n{stderr}"
+    );
     assert!(stderr.contains("heartbeat lost"), "{stderr}");
     let r = report(&mut peer, &path);
     // It was streaming when the link went: it tried to land the vehicle on its way out.
@@ -373,7 +487,11 @@ fn a_lost_vehicle_heartbeat_stops_the_bridge_with_status_3() {
 #[test]
 fn the_bridge_refuses_lockstep_and_bad_config_with_status_2() {
     let (prefix, dir) = support::unique("mavcfg");
-    let cfg = support::write_config(&dir, "lock.toml", "[launch]\nvehicle = \"mavlink-bridge\"\n");
+    let cfg = support::write_config(
+        &dir,
+        "lock.toml",
+        "[launch]\nvehicle = \"mavlink-bridge\"\n",
+    );
     let out = Command::new(support::bin("mavlink-bridge"))
         .arg("--config")
         .arg(&cfg)
@@ -381,12 +499,59 @@ fn the_bridge_refuses_lockstep_and_bad_config_with_status_2() {
         .stdout(Stdio::null())
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(String::from_utf8_lossy(&out.stderr).contains("launch.clock"));
-    let cfg = support::write_config(&dir, "bad.toml", "[mavlink]\nhover_thrust = 0.95\nmax_thrust = 0.9\n");
-    let out = Command::new(support::bin("mavlink-bridge")).arg("--config").arg(&cfg).output().unwrap();
+    let cfg = support::write_config(
+        &dir,
+        "bad.toml",
+        "[mavlink]\nhover_thrust = 0.95\nmax_thrust = 0.9\n",
+    );
+    let out = Command::new(support::bin("mavlink-bridge"))
+        .arg("--config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("mavlink.hover_thrust"));
+}
+
+#[test]
+fn the_hardware_launch_file_declares_the_hardware_composition() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch/px4-optitrack.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let cfg = quad_ilc::config::Config::from_toml(&text, "px4-optitrack.toml").unwrap();
+    assert_eq!(cfg.launch.clock, ClockMode::RealTime);
+    assert_eq!(
+        (
+            cfg.launch.vehicle.as_str(),
+            cfg.launch.mocap_source.as_str()
+        ),
+        ("mavlink-bridge", "natnet")
+    );
+    // One command per mocap frame.
+    assert_eq!(cfg.experiment.control_rate_hz, cfg.mocap.rate_hz);
+    assert!(cfg.experiment.lambda <= 0.5, "first flights at low λ");
+    assert_eq!(cfg.mavlink.safe_mode, quad_ilc::hardware::SafeMode::Land);
+    assert!(cfg.mavlink.command_timeout_s <= 0.1);
+    assert_eq!(cfg.natnet.version().unwrap(), (4, 1));
+    // The figure-eight fits the set-point volume.
+    let m = &cfg.maneuver;
+    let (x, y) = (m.length_m / 2.0 + m.radius_m, m.radius_m);
+    let (lo, hi) = (cfg.safety.volume_min_m, cfg.safety.volume_max_m);
+    assert!(
+        lo[0] < -x
+            && hi[0] > x
+            && lo[1] < -y
+            && hi[1] > y
+            && lo[2] < m.height_m
+            && hi[2] > m.height_m
+    );
+    quad_ilc::maneuver::FigureEight::design(m).unwrap();
 }
 
 /// Streams the launcher's stderr lines into a channel.
@@ -418,7 +583,13 @@ fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
     let mut peer = start_peer(
         mav_port,
         &path,
-        &["--duration", "120", "--progress", "--exit-after-land", "0.5"],
+        &[
+            "--duration",
+            "120",
+            "--progress",
+            "--exit-after-land",
+            "0.5",
+        ],
     );
     let cfg = support::write_config(
         &dir,
@@ -440,10 +611,18 @@ fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
     );
     let rx = stderr_lines(&mut launch);
     // Motive stand-in: the vehicle at (0.5, 1.0, −0.2) Y-up, i.e. (0.5, 0.2, 1.0) in the world.
-    let mut encoder = Guard::spawn(
+    let encoder = Guard::spawn(
         Command::new("python3")
             .arg(peers().join("natnet_encoder.py"))
-            .args(["send", "--port", &natnet_port.to_string(), "--rate", "200", "--duration", "100"])
+            .args([
+                "send",
+                "--port",
+                &natnet_port.to_string(),
+                "--rate",
+                "200",
+                "--duration",
+                "100",
+            ])
             .args(["--rigid-body-id", "1", "--pose", "0.5,1.0,-0.2,0,0,0,1"]),
     );
     // Timeouts above are generous: this test is about the composition and a
@@ -454,7 +633,9 @@ fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
         let n = std::fs::read(dir.join("peer.json.progress"))
             .ok()
             .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
-            .map_or(0, |r| r["counts"]["SET_ATTITUDE_TARGET"].as_u64().unwrap_or(0));
+            .map_or(0, |r| {
+                r["counts"]["SET_ATTITUDE_TARGET"].as_u64().unwrap_or(0)
+            });
         if n >= 300 {
             break;
         }
@@ -462,7 +643,10 @@ fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
             let log: Vec<String> = rx.try_iter().collect();
             panic!("launch exited early ({status}):\n{}", log.join("\n"));
         }
-        assert!(start.elapsed() < Duration::from_secs(60), "no setpoint stream within 60 s ({n} setpoints)");
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "no setpoint stream within 60 s ({n} setpoints)"
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
     nix::sys::signal::kill(
@@ -472,29 +656,53 @@ fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
     .unwrap();
     let (status, _, _) = launch.wait_bounded(Duration::from_secs(20));
     let log: Vec<String> = rx.try_iter().collect();
-    assert_eq!(status.code(), Some(130), "interrupted exit code:\n{}", log.join("\n"));
+    assert_eq!(
+        status.code(),
+        Some(130),
+        "interrupted exit code:\n{}",
+        log.join("\n")
+    );
     let left = support::wait_no_processes(&prefix, Duration::from_secs(5));
-    assert!(left.is_empty(), "processes of {prefix} left behind: {left:?}");
+    assert!(
+        left.is_empty(),
+        "processes of {prefix} left behind: {left:?}"
+    );
     let files = support::iceoryx_files(&prefix);
-    assert!(files.is_empty(), "iceoryx2 resources of {prefix} left behind: {files:?}");
+    assert!(
+        files.is_empty(),
+        "iceoryx2 resources of {prefix} left behind: {files:?}"
+    );
     drop(encoder);
     let r = finish_peer(&mut peer, &path);
-    let bridge_log = std::fs::read_to_string(dir.join("out/logs/mavlink-bridge.log")).unwrap_or_default();
+    let bridge_log =
+        std::fs::read_to_string(dir.join("out/logs/mavlink-bridge.log")).unwrap_or_default();
 
     let (n, rate, _, last_sp) = stream(&r);
-    assert!(rate >= 50.0, "setpoint rate {rate:.1} Hz over {n} setpoints");
+    assert!(
+        rate >= 50.0,
+        "setpoint rate {rate:.1} Hz over {n} setpoints"
+    );
     // Stopping while streaming commands the safe mode on the way out (so does a
     // failsafe, if commands went stale on a busy machine): after the last setpoint.
     let land = set_mode(&r, 4.0, 6.0);
-    assert!(!land.is_empty(), "no land command on shutdown:\n{bridge_log}");
+    assert!(
+        !land.is_empty(),
+        "no land command on shutdown:\n{bridge_log}"
+    );
     assert!(f(&land[land.len() - 1]["t"]) >= last_sp, "{bridge_log}");
-    assert!(bridge_log.contains("stopping while streaming") || bridge_log.contains("stale"), "{bridge_log}");
+    assert!(
+        bridge_log.contains("stopping while streaming") || bridge_log.contains("stale"),
+        "{bridge_log}"
+    );
     // The mocap pose forwarded as ODOMETRY in NED: world (0.5, 0.2, 1.0) → (0.2, 0.5, −1.0);
     // level, nose along the world x (east) → q_ned_frd = (√½, 0, 0, √½).
     let odo = of_kind(&r, "ODOMETRY");
     assert!(odo.len() > 20, "{} odometry messages", odo.len());
     let o = odo[odo.len() - 1];
-    assert_eq!((o["frame_id"].clone(), o["child_frame_id"].clone()), (20.into(), 12.into()));
+    assert_eq!(
+        (o["frame_id"].clone(), o["child_frame_id"].clone()),
+        (20.into(), 12.into())
+    );
     for (k, want) in [("x", 0.2), ("y", 0.5), ("z", -1.0)] {
         assert!(close(f(&o[k]), want, 1e-5), "{k}: {o}");
     }

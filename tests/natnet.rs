@@ -39,7 +39,10 @@ fn the_encoder_agrees_with_naturalpoints_depacketizer() {
         String::from_utf8_lossy(&out.stderr)
     );
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("decodes the 4.1 frame") && text.contains("decodes the 3.0 frame"), "{text}");
+    assert!(
+        text.contains("decodes the 4.1 frame") && text.contains("decodes the 3.0 frame"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -49,8 +52,13 @@ fn the_committed_fixtures_are_what_the_encoder_writes() {
         let out = dir.join(format!("{v}.bin"));
         let o = python(&["fixture", "--version", v, "--out", out.to_str().unwrap()]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("tests/fixtures/natnet-{v}-frame.bin"));
-        assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&fixture).unwrap(), "{v}");
+        let fixture = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join(format!("tests/fixtures/natnet-{v}-frame.bin"));
+        assert_eq!(
+            std::fs::read(&out).unwrap(),
+            std::fs::read(&fixture).unwrap(),
+            "{v}"
+        );
     }
 }
 
@@ -89,7 +97,10 @@ fn mocap_feed_decodes_converts_and_counts_natnet_frames() {
     );
     let transport = Transport::new("test-natnet", &prefix).unwrap();
     let mocap = transport
-        .subscriber::<MocapSample>(topics::MOCAP, topic_options(topics::MOCAP, ClockMode::RealTime))
+        .subscriber::<MocapSample>(
+            topics::MOCAP,
+            topic_options(topics::MOCAP, ClockMode::RealTime),
+        )
         .unwrap();
     let mut feed = Guard::spawn(
         Command::new(support::bin("mocap-feed"))
@@ -101,11 +112,18 @@ fn mocap_feed_decodes_converts_and_counts_natnet_frames() {
     let rx = stderr_lines(&mut feed);
     let start = Instant::now();
     let mut log = Vec::new();
-    while !log.iter().any(|l: &String| l.contains("mocap-feed running (source natnet)")) {
+    while !log
+        .iter()
+        .any(|l: &String| l.contains("mocap-feed running (source natnet)"))
+    {
         if let Ok(l) = rx.recv_timeout(Duration::from_millis(100)) {
             log.push(l);
         }
-        assert!(start.elapsed() < Duration::from_secs(30), "mocap-feed did not start:\n{}", log.join("\n"));
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "mocap-feed did not start:\n{}",
+            log.join("\n")
+        );
     }
 
     // 60 frames at 100 Hz from frame 500; 520–522 never sent (dropped), 530–532 untracked.
@@ -181,11 +199,23 @@ fn mocap_feed_decodes_converts_and_counts_natnet_frames() {
     }
     // Times run with the frames (10 ms apart at 100 Hz), from 0 at the first.
     assert_eq!(samples[0].header.time_s, 0.0);
-    assert!(samples.windows(2).all(|w| w[1].header.time_s >= w[0].header.time_s));
+    assert!(samples
+        .windows(2)
+        .all(|w| w[1].header.time_s >= w[0].header.time_s));
     // The counters: 3 dropped, 3 untracked; tracking loss reported.
-    let last = log.lines().rev().find(|l| l.contains("natnet: frames=")).expect("counter line");
-    assert!(last.contains("frames=57") && last.contains("dropped=3") && last.contains("untracked=3"), "{last}");
-    assert!(log.contains("rigid body 7 not tracked") && log.contains("tracked again"), "{log}");
+    let last = log
+        .lines()
+        .rev()
+        .find(|l| l.contains("natnet: frames="))
+        .expect("counter line");
+    assert!(
+        last.contains("frames=57") && last.contains("dropped=3") && last.contains("untracked=3"),
+        "{last}"
+    );
+    assert!(
+        log.contains("rigid body 7 not tracked") && log.contains("tracked again"),
+        "{log}"
+    );
     let left = support::wait_no_processes(&prefix, Duration::from_secs(5));
     assert!(left.is_empty(), "{left:?}");
 }

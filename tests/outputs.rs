@@ -38,12 +38,26 @@ fn simulate(config: &Path, out: &Path, extra: &[&str]) -> Output {
 
 fn simulate_ok(config: &Path, out: &Path, extra: &[&str]) {
     let o = simulate(config, out, extra);
-    assert!(o.status.success(), "simulate failed:\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "simulate failed:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
-fn launch(config: &Path, out: &Path, prefix: &str, extra: &[&str]) -> (std::process::ExitStatus, String) {
+fn launch(
+    config: &Path,
+    out: &Path,
+    prefix: &str,
+    extra: &[&str],
+) -> (std::process::ExitStatus, String) {
     let mut c = Command::new(support::bin("quad-ilc"));
-    c.args(["launch", "--config"]).arg(config).arg("--out").arg(out).args(["--prefix", prefix]).args(extra);
+    c.args(["launch", "--config"])
+        .arg(config)
+        .arg("--out")
+        .arg(out)
+        .args(["--prefix", prefix])
+        .args(extra);
     let mut g = Guard::spawn(&mut c);
     let (status, _, stderr) = g.wait_bounded(Duration::from_secs(240));
     (status, stderr)
@@ -51,19 +65,30 @@ fn launch(config: &Path, out: &Path, prefix: &str, extra: &[&str]) -> (std::proc
 
 fn assert_clean(prefix: &str) {
     let left = support::wait_no_processes(prefix, Duration::from_secs(5));
-    assert!(left.is_empty(), "processes of {prefix} left behind: {left:?}");
+    assert!(
+        left.is_empty(),
+        "processes of {prefix} left behind: {left:?}"
+    );
     let files = support::iceoryx_files(prefix);
-    assert!(files.is_empty(), "iceoryx2 resources of {prefix} left behind: {files:?}");
+    assert!(
+        files.is_empty(),
+        "iceoryx2 resources of {prefix} left behind: {files:?}"
+    );
 }
 
 /// The measured iterations of summary.json.
 fn summary(out: &Path) -> Vec<Value> {
-    let v: Value = serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    let v: Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
     v["iterations"].as_array().unwrap().clone()
 }
 
 fn norms(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
 }
 
 fn max(v: &[f64]) -> f64 {
@@ -79,18 +104,28 @@ struct Mcap {
 
 fn read_mcap(path: &Path) -> Mcap {
     let bytes = std::fs::read(path).expect("recording.mcap");
-    let mut m = Mcap { messages: BTreeMap::new(), schemas: BTreeMap::new(), metadata: BTreeMap::new() };
+    let mut m = Mcap {
+        messages: BTreeMap::new(),
+        schemas: BTreeMap::new(),
+        metadata: BTreeMap::new(),
+    };
     for msg in mcap::MessageStream::new(&bytes).expect("valid mcap") {
         let msg = msg.expect("valid message");
         let ch = &msg.channel;
         let schema = ch.schema.as_ref().expect("every channel has a schema");
         m.schemas.entry(ch.topic.clone()).or_insert_with(|| {
-            (schema.name.clone(), schema.encoding.clone(), ch.message_encoding.clone())
+            (
+                schema.name.clone(),
+                schema.encoding.clone(),
+                ch.message_encoding.clone(),
+            )
         });
         let json: Value = serde_json::from_slice(&msg.data).expect("json message");
         m.messages.entry(ch.topic.clone()).or_default().push(json);
     }
-    let summary = mcap::Summary::read(&bytes).expect("summary").expect("summary present");
+    let summary = mcap::Summary::read(&bytes)
+        .expect("summary")
+        .expect("summary present");
     let stats = summary.stats.expect("statistics");
     let total: usize = m.messages.values().map(Vec::len).sum();
     assert_eq!(stats.message_count as usize, total);
@@ -104,8 +139,10 @@ fn read_mcap(path: &Path) -> Mcap {
 fn csv_rows(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let mut r = csv::Reader::from_path(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let header: Vec<String> = r.headers().unwrap().iter().map(str::to_string).collect();
-    let rows: Vec<Vec<String>> =
-        r.records().map(|rec| rec.unwrap().iter().map(str::to_string).collect()).collect();
+    let rows: Vec<Vec<String>> = r
+        .records()
+        .map(|rec| rec.unwrap().iter().map(str::to_string).collect())
+        .collect();
     for row in &rows {
         assert_eq!(row.len(), header.len(), "{}", path.display());
     }
@@ -119,11 +156,24 @@ fn check_outputs(out: &Path) {
 
     // MCAP: Foxglove schemas for the poses, the learner status carries the norms.
     let m = read_mcap(&out.join("recording.mcap"));
-    for topic in ["/vehicle/pose", "/estimate/pose", "/setpoint/pose", "/nominal/pose", "/mocap/pose"] {
+    for topic in [
+        "/vehicle/pose",
+        "/estimate/pose",
+        "/setpoint/pose",
+        "/nominal/pose",
+        "/mocap/pose",
+    ] {
         let (name, enc, msg_enc) = &m.schemas[topic];
-        assert_eq!((name.as_str(), enc.as_str(), msg_enc.as_str()), ("foxglove.PoseInFrame", "jsonschema", "json"), "{topic}");
+        assert_eq!(
+            (name.as_str(), enc.as_str(), msg_enc.as_str()),
+            ("foxglove.PoseInFrame", "jsonschema", "json"),
+            "{topic}"
+        );
     }
-    assert_eq!(m.schemas["/maneuver/nominal_path"].0, "foxglove.PosesInFrame");
+    assert_eq!(
+        m.schemas["/maneuver/nominal_path"].0,
+        "foxglove.PosesInFrame"
+    );
     for (topic, schema) in [
         ("/vehicle/state", "quad_ilc.VehicleState"),
         ("/mocap", "quad_ilc.MocapSample"),
@@ -140,18 +190,38 @@ fn check_outputs(out: &Path) {
     assert!(pose["pose"]["position"]["x"].is_f64() && pose["pose"]["orientation"]["w"].is_f64());
     assert!(pose["timestamp"]["sec"].is_u64() && pose["timestamp"]["nsec"].is_u64());
     let ticks = m.messages["/vehicle/state"].len();
-    for topic in ["/mocap", "/estimate", "/command", "/setpoint", "/vehicle/pose", "/estimate/pose"] {
-        assert_eq!(m.messages[topic].len(), ticks, "{topic}: one message per tick, none lost");
+    for topic in [
+        "/mocap",
+        "/estimate",
+        "/command",
+        "/setpoint",
+        "/vehicle/pose",
+        "/estimate/pose",
+    ] {
+        assert_eq!(
+            m.messages[topic].len(),
+            ticks,
+            "{topic}: one message per tick, none lost"
+        );
     }
-    let measured: Vec<&Value> =
-        m.messages["/learner/status"].iter().filter(|s| s["measured"] == true).collect();
+    let measured: Vec<&Value> = m.messages["/learner/status"]
+        .iter()
+        .filter(|s| s["measured"] == true)
+        .collect();
     assert_eq!(measured.len(), iterations.len());
     for (s, it) in measured.iter().zip(&iterations) {
         assert_eq!(s["iteration"], it["index"]);
-        assert_eq!(norms(&s["coefficient_norms_m"]), norms(&it["coefficient_norms_m"]));
+        assert_eq!(
+            norms(&s["coefficient_norms_m"]),
+            norms(&it["coefficient_norms_m"])
+        );
         assert_eq!(s["peak_error_m"].as_f64(), it["peak_error_m"].as_f64());
     }
-    assert_eq!(m.messages["/correction"].len(), iterations.len() - 1, "one correction per update");
+    assert_eq!(
+        m.messages["/correction"].len(),
+        iterations.len() - 1,
+        "one correction per update"
+    );
     assert!(m.metadata["quad-ilc.config"]["toml"].contains("[experiment]"));
     assert_eq!(m.metadata["quad-ilc.recording"]["/vehicle/state lost"], "0");
 
@@ -164,8 +234,14 @@ fn check_outputs(out: &Path) {
         }
     }
     let (header, rows) = csv_rows(&out.join("csv/learner_status.csv"));
-    let col = |name: &str| header.iter().position(|h| h == name).unwrap_or_else(|| panic!("column {name}"));
-    let measured_rows: Vec<&Vec<String>> = rows.iter().filter(|r| r[col("measured")] == "1").collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| h == name)
+            .unwrap_or_else(|| panic!("column {name}"))
+    };
+    let measured_rows: Vec<&Vec<String>> =
+        rows.iter().filter(|r| r[col("measured")] == "1").collect();
     assert_eq!(measured_rows.len(), iterations.len());
     for (row, it) in measured_rows.iter().zip(&iterations) {
         let n = norms(&it["coefficient_norms_m"]);
@@ -173,38 +249,66 @@ fn check_outputs(out: &Path) {
             assert_eq!(row[col(&format!("E_{k} [m]"))].parse::<f64>().unwrap(), *v);
         }
     }
-    assert!(header.contains(&"position.x [m]".to_string()) || csv_rows(&out.join("csv/vehicle_state.csv")).0.contains(&"position.x [m]".to_string()));
+    assert!(
+        header.contains(&"position.x [m]".to_string())
+            || csv_rows(&out.join("csv/vehicle_state.csv"))
+                .0
+                .contains(&"position.x [m]".to_string())
+    );
 
     // Figures: SVG and PNG of Fig. 3, Fig. 4 (fixed speed) and the tracking error.
-    for stem in ["fig3_horizontal_plane", "fig4_coefficient_norms", "tracking_error"] {
+    for stem in [
+        "fig3_horizontal_plane",
+        "fig4_coefficient_norms",
+        "tracking_error",
+    ] {
         let png = std::fs::read(out.join(format!("figures/{stem}.png"))).unwrap();
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{stem}.png");
         let svg = std::fs::read_to_string(out.join(format!("figures/{stem}.svg"))).unwrap();
-        assert!(svg.contains("<svg") && svg.contains("<text"), "{stem}.svg has text");
+        assert!(
+            svg.contains("<svg") && svg.contains("<text"),
+            "{stem}.svg has text"
+        );
     }
 
     // report.md: every iteration's numbers, beside the paper's.
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(report.contains("| paper |") && report.contains("4.7 s"), "{report}");
+    assert!(
+        report.contains("| paper |") && report.contains("4.7 s"),
+        "{report}"
+    );
     for it in &iterations {
         let n = norms(&it["coefficient_norms_m"]);
         let row = format!(
             "| {} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} |",
-            it["index"], it["lambda"].as_f64().unwrap(), it["period_s"].as_f64().unwrap(),
-            it["step_size"].as_f64().unwrap(), 100.0 * max(&n), 100.0 * it["peak_error_m"].as_f64().unwrap()
+            it["index"],
+            it["lambda"].as_f64().unwrap(),
+            it["period_s"].as_f64().unwrap(),
+            it["step_size"].as_f64().unwrap(),
+            100.0 * max(&n),
+            100.0 * it["peak_error_m"].as_f64().unwrap()
         );
         assert!(report.contains(&row), "report lacks {row}:\n{report}");
     }
 
     // corrections.toml: versioned, the last iteration's correction.
     let corrections = std::fs::read_to_string(out.join("corrections.toml")).unwrap();
-    assert!(corrections.contains("format = \"quad-ilc corrections\"") && corrections.contains("version = 1"));
-    assert!(corrections.contains(&format!("iteration = {}", iterations.len() - 1)), "{corrections}");
+    assert!(
+        corrections.contains("format = \"quad-ilc corrections\"")
+            && corrections.contains("version = 1")
+    );
+    assert!(
+        corrections.contains(&format!("iteration = {}", iterations.len() - 1)),
+        "{corrections}"
+    );
     assert!(corrections.contains("harmonics = 10") && corrections.contains("[maneuver]"));
 }
 
 fn files_of(dir: &Path) -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     v.sort();
     v
 }
@@ -228,23 +332,34 @@ fn lockstep_launch_records_the_same_bytes_as_simulate() {
     let (sim, run) = (dir.join("sim"), dir.join("launch"));
     check_outputs(&run);
     assert!(run.join("logs/recorder.log").exists());
-    assert_eq!(std::fs::read(sim.join("summary.json")).unwrap(), std::fs::read(run.join("summary.json")).unwrap());
+    assert_eq!(
+        std::fs::read(sim.join("summary.json")).unwrap(),
+        std::fs::read(run.join("summary.json")).unwrap()
+    );
     // The recorder restores the in-process order: the same file, byte for byte.
     assert!(
-        std::fs::read(sim.join("recording.mcap")).unwrap() == std::fs::read(run.join("recording.mcap")).unwrap(),
+        std::fs::read(sim.join("recording.mcap")).unwrap()
+            == std::fs::read(run.join("recording.mcap")).unwrap(),
         "recording.mcap differs between simulate and lockstep launch"
     );
     for f in CSV_FILES {
         assert!(
-            std::fs::read(sim.join("csv").join(f)).unwrap() == std::fs::read(run.join("csv").join(f)).unwrap(),
+            std::fs::read(sim.join("csv").join(f)).unwrap()
+                == std::fs::read(run.join("csv").join(f)).unwrap(),
             "csv/{f} differs"
         );
     }
     for f in files_of(&sim.join("figures")) {
         let name = f.file_name().unwrap();
-        assert!(std::fs::read(&f).unwrap() == std::fs::read(run.join("figures").join(name)).unwrap(), "{name:?} differs");
+        assert!(
+            std::fs::read(&f).unwrap() == std::fs::read(run.join("figures").join(name)).unwrap(),
+            "{name:?} differs"
+        );
     }
-    assert_eq!(std::fs::read(sim.join("corrections.toml")).unwrap(), std::fs::read(run.join("corrections.toml")).unwrap());
+    assert_eq!(
+        std::fs::read(sim.join("corrections.toml")).unwrap(),
+        std::fs::read(run.join("corrections.toml")).unwrap()
+    );
     assert_clean(&prefix);
 }
 
@@ -255,17 +370,34 @@ fn corrections_from_a_run_start_the_next_one_near_convergence_in_simulate_and_la
     simulate_ok(&cfg, &dir.join("first"), &[]);
     let file = dir.join("first/corrections.toml");
     let file_arg = file.to_str().unwrap();
-    let one = support::write_config(&dir, "one.toml", "[experiment]\nlambda = 0.7\niterations = 1\n");
+    let one = support::write_config(
+        &dir,
+        "one.toml",
+        "[experiment]\nlambda = 0.7\niterations = 1\n",
+    );
     simulate_ok(&one, &dir.join("again"), &["--corrections", file_arg]);
-    let from_zero = max(&norms(&summary(&dir.join("first"))[0]["coefficient_norms_m"]));
+    let from_zero = max(&norms(
+        &summary(&dir.join("first"))[0]["coefficient_norms_m"],
+    ));
     let resumed = summary(&dir.join("again"));
     let from_file = max(&norms(&resumed[0]["coefficient_norms_m"]));
-    assert!(from_file < 0.05 * from_zero, "iteration 0 from the file {from_file} m vs from zero {from_zero} m");
+    assert!(
+        from_file < 0.05 * from_zero,
+        "iteration 0 from the file {from_file} m vs from zero {from_zero} m"
+    );
     let report = std::fs::read_to_string(dir.join("again/report.md")).unwrap();
-    assert!(report.contains("started from the corrections in"), "{report}");
+    assert!(
+        report.contains("started from the corrections in"),
+        "{report}"
+    );
 
     // The controller and the learner start from it too: launch reproduces it.
-    let (status, stderr) = launch(&one, &dir.join("launched"), &prefix, &["--corrections", file_arg]);
+    let (status, stderr) = launch(
+        &one,
+        &dir.join("launched"),
+        &prefix,
+        &["--corrections", file_arg],
+    );
     assert!(status.success(), "launch --corrections failed:\n{stderr}");
     assert_eq!(
         std::fs::read(dir.join("again/summary.json")).unwrap(),
@@ -282,8 +414,16 @@ fn corrections_for_another_harmonic_count_or_maneuver_are_refused_with_exit_2() 
     let file = dir.join("first/corrections.toml");
     let file_arg = file.to_str().unwrap();
     let cases = [
-        ("harmonics.toml", "[experiment]\niterations = 1\n[learning]\nharmonics = 5\n", "harmonics"),
-        ("maneuver.toml", "[experiment]\niterations = 1\n[maneuver]\nlength_m = 5.0\n", "another maneuver"),
+        (
+            "harmonics.toml",
+            "[experiment]\niterations = 1\n[learning]\nharmonics = 5\n",
+            "harmonics",
+        ),
+        (
+            "maneuver.toml",
+            "[experiment]\niterations = 1\n[maneuver]\nlength_m = 5.0\n",
+            "another maneuver",
+        ),
     ];
     for (name, text, needle) in cases {
         let other = support::write_config(&dir, name, text);
@@ -291,9 +431,17 @@ fn corrections_for_another_harmonic_count_or_maneuver_are_refused_with_exit_2() 
         assert_eq!(o.status.code(), Some(2), "{name}");
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(err.lines().count(), 1, "one line: {err}");
-        assert!(err.starts_with("error: ") && err.contains(needle) && err.contains("corrections.toml"), "{err}");
+        assert!(
+            err.starts_with("error: ") && err.contains(needle) && err.contains("corrections.toml"),
+            "{err}"
+        );
 
-        let (status, stderr) = launch(&other, &dir.join("refused-launch"), &prefix, &["--corrections", file_arg]);
+        let (status, stderr) = launch(
+            &other,
+            &dir.join("refused-launch"),
+            &prefix,
+            &["--corrections", file_arg],
+        );
         assert_eq!(status.code(), Some(2), "launch {name}: {stderr}");
         assert!(stderr.contains(needle), "{stderr}");
         assert!(support::pids_with(&prefix).is_empty(), "nothing started");

@@ -96,6 +96,17 @@ impl ControllerStage {
         self.correction_iteration = 0;
     }
 
+    /// The correction in force, as a sample (applying from the current period).
+    pub fn active_correction(&self) -> Correction {
+        crate::learning::correction_sample(
+            &self.correction,
+            self.correction_iteration,
+            self.period_index,
+            self.lambda,
+            self.nominal_period,
+        )
+    }
+
     /// Duration of the current period T/λ, s.
     pub fn period_duration(&self) -> f64 {
         self.nominal_period / self.lambda

@@ -113,7 +113,14 @@ impl Default for MavlinkConfig {
 }
 
 /// Connection schemes the `mavlink` crate parses.
-const SCHEMES: [&str; 6] = ["udpin:", "udpout:", "udpbcast:", "tcpin:", "tcpout:", "serial:"];
+const SCHEMES: [&str; 6] = [
+    "udpin:",
+    "udpout:",
+    "udpbcast:",
+    "tcpin:",
+    "tcpout:",
+    "serial:",
+];
 
 impl MavlinkConfig {
     /// Checks every field against its accepted range.
@@ -359,7 +366,11 @@ mod tests {
             max_thrust: 0.8,
             ..MavlinkConfig::default()
         };
-        assert!(cfg.validate().unwrap_err().to_string().contains("hover_thrust"));
+        assert!(cfg
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("hover_thrust"));
     }
 
     #[test]
@@ -368,7 +379,11 @@ mod tests {
             connection: "udp://x".into(),
             ..MavlinkConfig::default()
         };
-        assert!(cfg.validate().unwrap_err().to_string().contains("mavlink.connection"));
+        assert!(cfg
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("mavlink.connection"));
         for v in ["2.9", "4", "x.1", "5.0"] {
             let cfg = NatNetConfig {
                 stream_version: v.into(),
@@ -380,6 +395,10 @@ mod tests {
             multicast_group: "10.0.0.1".into(),
             ..NatNetConfig::default()
         };
-        assert!(cfg.validate().unwrap_err().to_string().contains("multicast_group"));
+        assert!(cfg
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("multicast_group"));
     }
 }

@@ -685,6 +685,28 @@ impl Learner {
         c
     }
 
+    /// Resumes after a restart from the correction the controller is flying
+    /// (iteration `c.iteration` at speed `c.lambda`): keeps it, continues the
+    /// iteration count and the schedule from there, and settles before measuring.
+    /// Does nothing unless this learner is fresh and `c` is a learnt correction.
+    /// Returns true if it resumed.
+    pub fn resume(&mut self, c: &Correction) -> bool {
+        if self.iteration != 0 || c.iteration == 0 || c.harmonics as usize != self.cfg.harmonics {
+            return false;
+        }
+        self.correction = spectrum_of(c);
+        self.iteration = c.iteration;
+        let levels = &self.schedule.levels;
+        self.level = (0..levels.len())
+            .min_by(|&a, &b| (levels[a].lambda - c.lambda).abs().total_cmp(&(levels[b].lambda - c.lambda).abs()))
+            .unwrap_or(0);
+        let before: u64 = levels[..self.level].iter().map(|l| l.updates as u64).sum();
+        self.updates_at_level = (c.iteration.saturating_sub(before) as u32).min(levels[self.level].updates);
+        self.periods_flown = 0;
+        self.measured.clear();
+        true
+    }
+
     /// Starts from a learnt correction (already at the schedule's first λ); it
     /// counts as iteration 0.
     pub fn start_from(&mut self, c: &Correction) {

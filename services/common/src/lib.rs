@@ -35,6 +35,8 @@ pub mod topics {
     pub const CORRECTION: &str = "correction";
     /// `LearnerStatus` from learner.
     pub const LEARNER_STATUS: &str = "learner/status";
+    /// `Correction` in force, from controller at each period boundary (latest value).
+    pub const ACTIVE_CORRECTION: &str = "correction/active";
 }
 
 /// Settings of `topic` for a run with `clock`. Every process uses this one
@@ -48,6 +50,8 @@ pub fn topic_options(topic: &str, clock: ClockMode) -> TopicOptions {
         timeout: Duration::from_secs(5),
     });
     match (topic, clock) {
+        // Latest value with history: a restarted learner resumes from it.
+        (topics::ACTIVE_CORRECTION, _) => TopicOptions::latest(),
         // A whole period of samples may queue while the learner updates.
         (topics::SETPOINT, _) => lossless.with_buffer_size(8192),
         (topics::PERIOD | topics::CORRECTION | topics::LEARNER_STATUS, _) => {

@@ -70,13 +70,15 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
     let maneuver = FigureEight::design(&cfg.maneuver)?;
     let mut stage = ControllerStage::new(cfg, maneuver.clone());
     if let Some(path) = &args.corrections {
-        stage.start_from(&quad_ilc_recorder::corrections::load_start(path, cfg, &maneuver)?);
+        let start = quad_ilc_recorder::corrections::load_start(path, cfg, &maneuver)?;
+        stage.start_from(&start);
     }
     let opts = |t: &str| topic_options(t, clock);
     let commands = transport.publisher::<Command>(topics::COMMAND, opts(topics::COMMAND))?;
     let setpoints =
         transport.publisher::<SetpointSample>(topics::SETPOINT, opts(topics::SETPOINT))?;
     let periods = transport.publisher::<PeriodBoundary>(topics::PERIOD, opts(topics::PERIOD))?;
+    let active = transport.publisher::<Correction>(topics::ACTIVE_CORRECTION, opts(topics::ACTIVE_CORRECTION))?;
     let estimates =
         transport.subscriber::<StateEstimate>(topics::ESTIMATE, opts(topics::ESTIMATE))?;
     let corrections =
@@ -121,7 +123,8 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
                 rejected += 1;
                 tracing::warn!(tick = est.header.tick, rejected, "estimate with non-finite values: flying the fallback");
             }
-            if let Some(boundary) = stage.begin_tick(&est) {
+            let at_boundary = stage.begin_tick(&est);
+            if let Some(boundary) = at_boundary {
                 let mut b = boundary;
                 b.header.publish_mono_ns = mono_ns();
                 periods.send(&b)?;
@@ -145,6 +148,10 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
             setpoints.send(&sp)?;
             commands.send(&cmd)?;
             latency.record(&est.header, received, now);
+            if at_boundary.is_some() {
+                // The correction now in force, for a learner that (re)starts.
+                active.send(&stage.active_correction())?;
+            }
         }
     }
 }

@@ -56,7 +56,8 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
     )
     .with_safety(cfg.safety.clone(), maneuver.clone());
     if let Some(path) = &args.corrections {
-        learner.start_from(&quad_ilc_recorder::corrections::load_start(path, cfg, &maneuver)?);
+        let start = quad_ilc_recorder::corrections::load_start(path, cfg, &maneuver)?;
+        learner.start_from(&start);
     }
     let opts = |t: &str| topic_options(t, clock);
     let corrections =
@@ -66,6 +67,8 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
     let setpoints =
         transport.subscriber::<SetpointSample>(topics::SETPOINT, opts(topics::SETPOINT))?;
     let periods = transport.subscriber::<PeriodBoundary>(topics::PERIOD, opts(topics::PERIOD))?;
+    // The controller's correction in force: a restarted learner resumes from it.
+    let active = transport.subscriber::<Correction>(topics::ACTIVE_CORRECTION, opts(topics::ACTIVE_CORRECTION))?;
     wait_for_subscribers(
         &[(&corrections, 1), (&statuses, 1)],
         secs(args.common.connect_timeout_s),
@@ -76,10 +79,16 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
     let mut latency = args.common.latency_log();
     waiter.attach(&setpoints)?;
     waiter.attach(&periods)?;
+    waiter.attach(&active)?;
     tracing::info!(harmonics = cfg.learning.harmonics, "learner running");
     loop {
         if waiter.wait(Duration::from_secs(1))?.shutdown() {
             return Ok(());
+        }
+        while let Some(c) = active.try_recv()? {
+            if learner.resume(&c) {
+                tracing::warn!(iteration = c.iteration, lambda = c.lambda, "resumed from the correction the controller is flying");
+            }
         }
         drain(&mut learner, &setpoints)?;
         while let Some(b) = periods.try_recv()? {

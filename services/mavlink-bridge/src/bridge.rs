@@ -43,7 +43,10 @@ pub mod px4 {
 
     /// (main, sub) of a packed custom mode.
     pub fn split(custom_mode: u32) -> (u8, u8) {
-        (((custom_mode >> 16) & 0xff) as u8, (custom_mode >> 24) as u8)
+        (
+            ((custom_mode >> 16) & 0xff) as u8,
+            (custom_mode >> 24) as u8,
+        )
     }
 }
 
@@ -361,7 +364,8 @@ impl Bridge {
                     f64::from(a.pitchspeed),
                     f64::from(a.yawspeed),
                 );
-                self.report.attitude = Some((frames::q_enu_flu(&q_ned), frames::flu_from_frd(&rates)));
+                self.report.attitude =
+                    Some((frames::q_enu_flu(&q_ned), frames::flu_from_frd(&rates)));
                 Some(self.vehicle_state(now))
             }
             MavMessage::ATTITUDE(a) => {
@@ -375,13 +379,15 @@ impl Bridge {
                     f64::from(a.pitchspeed),
                     f64::from(a.yawspeed),
                 );
-                self.report.attitude = Some((frames::q_enu_flu(&q_ned), frames::flu_from_frd(&rates)));
+                self.report.attitude =
+                    Some((frames::q_enu_flu(&q_ned), frames::flu_from_frd(&rates)));
                 Some(self.vehicle_state(now))
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
                 let pos = Vec3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z));
                 let vel = Vec3::new(f64::from(p.vx), f64::from(p.vy), f64::from(p.vz));
-                self.report.position = Some((frames::enu_from_ned(&pos), frames::enu_from_ned(&vel)));
+                self.report.position =
+                    Some((frames::enu_from_ned(&pos), frames::enu_from_ned(&vel)));
                 Some(self.vehicle_state(now))
             }
             MavMessage::COMMAND_ACK(ack) => {
@@ -413,7 +419,9 @@ impl Bridge {
 
     fn on_ack(&mut self, command: MavCmd, result: MavResult, now: f64) {
         self.last_ack = (command as u32, result as u32);
-        let Some(p) = self.pending.as_mut() else { return };
+        let Some(p) = self.pending.as_mut() else {
+            return;
+        };
         if p.command.command != command {
             return;
         }
@@ -425,20 +433,18 @@ impl Bridge {
             MavResult::MAV_RESULT_ACCEPTED => {
                 tracing::info!(command = ?command, purpose = ?p.purpose, "vehicle accepted the command");
             }
-            other => {
-                match p.purpose {
-                    Purpose::SafeMode => tracing::error!(
-                        command = ?command,
-                        result = ?other,
-                        "the vehicle REFUSED the safe mode {:?}: take over manually",
-                        self.cfg.safe_mode
-                    ),
-                    Purpose::Request(r) => {
-                        tracing::error!(request = ?r, result = ?other, "the vehicle refused the operator's request; the remaining requests are dropped");
-                        self.requests.clear();
-                    }
+            other => match p.purpose {
+                Purpose::SafeMode => tracing::error!(
+                    command = ?command,
+                    result = ?other,
+                    "the vehicle REFUSED the safe mode {:?}: take over manually",
+                    self.cfg.safe_mode
+                ),
+                Purpose::Request(r) => {
+                    tracing::error!(request = ?r, result = ?other, "the vehicle refused the operator's request; the remaining requests are dropped");
+                    self.requests.clear();
                 }
-            }
+            },
         }
         self.pending = None;
         // The next request waits for the next tick.
@@ -580,7 +586,9 @@ impl Bridge {
                 }
                 tracing::warn!(request = ?r, "sending the operator's request");
                 let command = match r {
-                    Request::Arm => self.command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0]),
+                    Request::Arm => {
+                        self.command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0])
+                    }
                     Request::Offboard => self.set_mode(px4::MAIN_OFFBOARD, 0),
                 };
                 self.start_command(Purpose::Request(r), command, now);
@@ -666,7 +674,9 @@ impl Bridge {
     }
 
     fn retry(&mut self, now: f64) {
-        let Some(p) = self.pending.as_mut() else { return };
+        let Some(p) = self.pending.as_mut() else {
+            return;
+        };
         if p.in_progress || now - p.sent_at < self.cfg.command_retry_s {
             return;
         }
@@ -686,7 +696,8 @@ impl Bridge {
         p.attempts += 1;
         p.sent_at = now;
         p.command.confirmation = p.command.confirmation.wrapping_add(1);
-        self.outbox.push(MavMessage::COMMAND_LONG(p.command.clone()));
+        self.outbox
+            .push(MavMessage::COMMAND_LONG(p.command.clone()));
     }
 
     /// The vehicle's state as reported by it, in the project's frames.
@@ -696,7 +707,9 @@ impl Bridge {
         let (attitude, rates) = self
             .report
             .attitude
-            .map_or(([f64::NAN; 4], nan3), |(q, w)| (msg::arr4(&q), msg::arr3(&w)));
+            .map_or(([f64::NAN; 4], nan3), |(q, w)| {
+                (msg::arr4(&q), msg::arr3(&w))
+            });
         let (position, velocity) = self
             .report
             .position
@@ -879,7 +892,10 @@ mod tests {
         let land = commands(&out);
         assert!(!land.is_empty());
         assert_eq!(land[0].command, MavCmd::MAV_CMD_DO_SET_MODE);
-        assert_eq!((land[0].param1, land[0].param2, land[0].param3), (1.0, 4.0, 6.0));
+        assert_eq!(
+            (land[0].param1, land[0].param2, land[0].param3),
+            (1.0, 4.0, 6.0)
+        );
         // Unacknowledged: retried, then given up after 1 + 3 attempts.
         assert_eq!(land.len(), 4);
         assert!(b.failsafe_settled());

@@ -111,11 +111,23 @@ mod tests {
     #[test]
     fn vectors_map_axis_by_axis() {
         // East (ENU x) is NED y; north (ENU y) is NED x; up is −down.
-        assert_eq!(ned_from_enu(&Vec3::new(1.0, 2.0, 3.0)), Vec3::new(2.0, 1.0, -3.0));
-        assert_eq!(enu_from_ned(&Vec3::new(2.0, 1.0, -3.0)), Vec3::new(1.0, 2.0, 3.0));
+        assert_eq!(
+            ned_from_enu(&Vec3::new(1.0, 2.0, 3.0)),
+            Vec3::new(2.0, 1.0, -3.0)
+        );
+        assert_eq!(
+            enu_from_ned(&Vec3::new(2.0, 1.0, -3.0)),
+            Vec3::new(1.0, 2.0, 3.0)
+        );
         // Body rates: roll rate unchanged, pitch and yaw rates change sign.
-        assert_eq!(frd_from_flu(&Vec3::new(0.1, 0.2, 0.3)), Vec3::new(0.1, -0.2, -0.3));
-        assert_eq!(flu_from_frd(&Vec3::new(0.1, -0.2, -0.3)), Vec3::new(0.1, 0.2, 0.3));
+        assert_eq!(
+            frd_from_flu(&Vec3::new(0.1, 0.2, 0.3)),
+            Vec3::new(0.1, -0.2, -0.3)
+        );
+        assert_eq!(
+            flu_from_frd(&Vec3::new(0.1, -0.2, -0.3)),
+            Vec3::new(0.1, 0.2, 0.3)
+        );
     }
 
     #[test]

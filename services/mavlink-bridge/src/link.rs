@@ -95,7 +95,10 @@ fn receive(conn: &Conn, tx: &mpsc::Sender<Received>) {
     loop {
         match conn.recv() {
             Ok((header, message)) => {
-                if tx.send(Received::Message(header, Box::new(message))).is_err() {
+                if tx
+                    .send(Received::Message(header, Box::new(message)))
+                    .is_err()
+                {
                     return;
                 }
             }

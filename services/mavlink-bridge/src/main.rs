@@ -202,12 +202,18 @@ fn run(cfg: &Config, args: &Args) -> anyhow::Result<()> {
         transport.publisher::<VehicleLink>(LINK_TOPIC, topic_options(LINK_TOPIC, clock))?;
     let pipeline = args.test_pattern.is_none();
     let commands = if pipeline {
-        Some(transport.subscriber::<Command>(topics::COMMAND, topic_options(topics::COMMAND, clock))?)
+        Some(
+            transport
+                .subscriber::<Command>(topics::COMMAND, topic_options(topics::COMMAND, clock))?,
+        )
     } else {
         None
     };
     let mocap = if pipeline && cfg.mavlink.forward_mocap != MocapForward::Off {
-        Some(transport.subscriber::<MocapSample>(topics::MOCAP, topic_options(topics::MOCAP, clock))?)
+        Some(
+            transport
+                .subscriber::<MocapSample>(topics::MOCAP, topic_options(topics::MOCAP, clock))?,
+        )
     } else {
         None
     };

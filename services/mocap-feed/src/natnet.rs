@@ -146,22 +146,34 @@ impl<'a> Reader<'a> {
         self.take(n).map(|_| ())
     }
     fn i16(&mut self) -> Result<i16, DecodeError> {
-        Ok(i16::from_le_bytes(self.take(2)?.try_into().unwrap_or([0; 2])))
+        Ok(i16::from_le_bytes(
+            self.take(2)?.try_into().unwrap_or([0; 2]),
+        ))
     }
     fn i32(&mut self) -> Result<i32, DecodeError> {
-        Ok(i32::from_le_bytes(self.take(4)?.try_into().unwrap_or([0; 4])))
+        Ok(i32::from_le_bytes(
+            self.take(4)?.try_into().unwrap_or([0; 4]),
+        ))
     }
     fn u32(&mut self) -> Result<u32, DecodeError> {
-        Ok(u32::from_le_bytes(self.take(4)?.try_into().unwrap_or([0; 4])))
+        Ok(u32::from_le_bytes(
+            self.take(4)?.try_into().unwrap_or([0; 4]),
+        ))
     }
     fn u64(&mut self) -> Result<u64, DecodeError> {
-        Ok(u64::from_le_bytes(self.take(8)?.try_into().unwrap_or([0; 8])))
+        Ok(u64::from_le_bytes(
+            self.take(8)?.try_into().unwrap_or([0; 8]),
+        ))
     }
     fn f32(&mut self) -> Result<f32, DecodeError> {
-        Ok(f32::from_le_bytes(self.take(4)?.try_into().unwrap_or([0; 4])))
+        Ok(f32::from_le_bytes(
+            self.take(4)?.try_into().unwrap_or([0; 4]),
+        ))
     }
     fn f64(&mut self) -> Result<f64, DecodeError> {
-        Ok(f64::from_le_bytes(self.take(8)?.try_into().unwrap_or([0; 8])))
+        Ok(f64::from_le_bytes(
+            self.take(8)?.try_into().unwrap_or([0; 8]),
+        ))
     }
     /// A count, checked for plausibility against the bytes left (`min_size` per item).
     fn count(&mut self, min_size: usize) -> Result<usize, DecodeError> {
@@ -215,9 +227,7 @@ pub fn decode_packet(packet: &[u8], version: (u8, u8)) -> Result<Option<Frame>, 
         section: "header",
     };
     let id = u16::from_le_bytes(r.take(2)?.try_into().unwrap_or([0; 2]));
-    let announced = usize::from(u16::from_le_bytes(
-        r.take(2)?.try_into().unwrap_or([0; 2]),
-    ));
+    let announced = usize::from(u16::from_le_bytes(r.take(2)?.try_into().unwrap_or([0; 2])));
     if id != NAT_FRAMEOFDATA {
         return Ok(None);
     }
@@ -454,11 +464,7 @@ impl Tracker {
             if number <= last {
                 if last - number > 1000 {
                     // A new take or a restarted server: continue the numbering.
-                    tracing::warn!(
-                        from = last,
-                        to = number,
-                        "NatNet frame numbers restarted"
-                    );
+                    tracing::warn!(from = last, to = number, "NatNet frame numbers restarted");
                     self.frame_offset += last + 1 - number;
                     self.offset = None;
                 } else {
@@ -679,7 +685,11 @@ mod tests {
 
     #[test]
     fn decodes_the_encoders_frames_of_every_version() {
-        for (bytes, version) in [(FRAME_3_1, (3, 1)), (FRAME_4_0, (4, 0)), (FRAME_4_1, (4, 1))] {
+        for (bytes, version) in [
+            (FRAME_3_1, (3, 1)),
+            (FRAME_4_0, (4, 0)),
+            (FRAME_4_1, (4, 1)),
+        ] {
             let frame = decode_packet(bytes, version)
                 .unwrap_or_else(|e| panic!("{version:?}: {e}"))
                 .unwrap();
@@ -724,7 +734,12 @@ mod tests {
             id: 1,
             position: [0.5, 1.25, -0.75],
             // 90° about Motive's y (up): a yaw.
-            orientation: [0.0, std::f32::consts::FRAC_1_SQRT_2, 0.0, std::f32::consts::FRAC_1_SQRT_2],
+            orientation: [
+                0.0,
+                std::f32::consts::FRAC_1_SQRT_2,
+                0.0,
+                std::f32::consts::FRAC_1_SQRT_2,
+            ],
             mean_error: 0.0,
             tracking_valid: true,
         };

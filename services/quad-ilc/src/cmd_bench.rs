@@ -68,6 +68,11 @@ pub struct Args {
         default_value = "plant-sim,mocap-feed,observer,controller"
     )]
     pub spin_processes: Vec<String>,
+    /// Pin every process to one core, alternating along the chain (vehicle 0,
+    /// mocap-feed 1, observer 0, controller 1, …; the same for the UDP chain).
+    /// The spin ping-pong is always pinned, ping and pong on different cores.
+    #[arg(long)]
+    pub pin: bool,
     /// Warm-up before each measured series, s.
     #[arg(long, default_value_t = 1.0)]
     pub warmup: f64,
@@ -136,6 +141,10 @@ pub struct Plan {
     pub spin_us: u64,
     /// Processes that spin in the spin strategy.
     pub spin_processes: Vec<String>,
+    /// Pin the processes along the chain (`--pin`).
+    pub pin: bool,
+    /// Cores of the machine.
+    pub cores: usize,
 }
 
 /// One strategy's turn.
@@ -151,6 +160,24 @@ impl Phase<'_> {
     /// `out/{what}/{strategy}`.
     pub fn dir(&self, what: &str) -> PathBuf {
         self.plan.out.join(what).join(self.strategy.name())
+    }
+
+    /// The core `process` is pinned to with `--pin` (`None`: not pinned).
+    /// Stages alternate along the chain vehicle → mocap-feed → observer →
+    /// controller, so each hop crosses cores; the learner goes last.
+    pub fn core_for(&self, process: &str) -> Option<usize> {
+        if !self.plan.pin {
+            return None;
+        }
+        let order = [
+            "plant-sim",
+            "mocap-feed",
+            "observer",
+            "controller",
+            "learner",
+        ];
+        let i = order.iter().position(|p| *p == process)?;
+        Some(i % self.plan.cores.max(1))
     }
 
     /// The spin of `process` in this phase, µs (0: event driven).
@@ -250,6 +277,8 @@ fn plan(args: &Args) -> anyhow::Result<Plan> {
         config_path,
         spin_us: args.spin_us,
         spin_processes: args.spin_processes.clone(),
+        pin: args.pin,
+        cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
     })
 }
 

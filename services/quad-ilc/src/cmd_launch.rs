@@ -30,8 +30,8 @@ use iceoryx2::service::port_factory::PortFactory as _;
 use quad_ilc::config::{ClockMode, Config};
 use quad_ilc::learning::IterationRecord;
 use quad_ilc::msg::{
-    Command, Correction, LearnerStatus, MocapSample, PeriodBoundary, SetpointSample,
-    StateEstimate, VehicleState,
+    Command, Correction, LearnerStatus, MocapSample, PeriodBoundary, SetpointSample, StateEstimate,
+    VehicleState,
 };
 use quad_ilc_recorder::{Stream, MCAP_FILE};
 use quad_ilc_service::{topic_options, topics};
@@ -232,12 +232,18 @@ impl Probe {
                     topics::VEHICLE_STATE,
                     topic_count::<VehicleState>(transport, topics::VEHICLE_STATE),
                 ),
-                (topics::MOCAP, topic_count::<MocapSample>(transport, topics::MOCAP)),
+                (
+                    topics::MOCAP,
+                    topic_count::<MocapSample>(transport, topics::MOCAP),
+                ),
                 (
                     topics::ESTIMATE,
                     topic_count::<StateEstimate>(transport, topics::ESTIMATE),
                 ),
-                (topics::COMMAND, topic_count::<Command>(transport, topics::COMMAND)),
+                (
+                    topics::COMMAND,
+                    topic_count::<Command>(transport, topics::COMMAND),
+                ),
                 (
                     topics::SETPOINT,
                     topic_count::<SetpointSample>(transport, topics::SETPOINT),
@@ -399,7 +405,11 @@ fn launch(
         "launching {} processes (prefix {prefix}, clock {:?}{}); logs in {}",
         specs.len(),
         cfg.launch.clock,
-        if args.no_record { "" } else { ", with the recorder" },
+        if args.no_record {
+            ""
+        } else {
+            ", with the recorder"
+        },
         logs.display()
     ));
 

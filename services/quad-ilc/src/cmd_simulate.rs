@@ -93,7 +93,10 @@ pub fn run(args: Args) -> ExitCode {
     {
         Ok(r) => r,
         Err(e) => {
-            eprintln!("error: cannot create the recording in {}: {e}", args.out.display());
+            eprintln!(
+                "error: cannot create the recording in {}: {e}",
+                args.out.display()
+            );
             return ExitCode::FAILURE;
         }
     };
@@ -117,7 +120,10 @@ pub fn run(args: Args) -> ExitCode {
         return ExitCode::FAILURE;
     }
     if !out.finished {
-        eprintln!("warning: the schedule did not complete within the time limit ({:.1} s simulated)", out.sim_time_s);
+        eprintln!(
+            "warning: the schedule did not complete within the time limit ({:.1} s simulated)",
+            out.sim_time_s
+        );
     }
     let recorded = match recording.finish() {
         Ok(s) => Some(s),
@@ -134,7 +140,9 @@ pub fn run(args: Args) -> ExitCode {
         recording: recorded,
         finished: out.finished,
     };
-    if let Err(e) = report::write_outputs(&args.out, &info, &collector, start.as_ref().map(|s| &s.1)) {
+    if let Err(e) =
+        report::write_outputs(&args.out, &info, &collector, start.as_ref().map(|s| &s.1))
+    {
         eprintln!("error: {e:#}");
         return ExitCode::FAILURE;
     }

@@ -213,7 +213,11 @@ impl CorrectionsFile {
         let n = file.harmonics as usize;
         if n > MAX_HARMONICS
             || file.coefficients.len() != n + 1
-            || file.coefficients.iter().enumerate().any(|(k, p)| p.k as usize != k)
+            || file
+                .coefficients
+                .iter()
+                .enumerate()
+                .any(|(k, p)| p.k as usize != k)
         {
             return Err(format_error(format!(
                 "expected coefficients k = 0..={n}, one each, in order"
@@ -223,7 +227,7 @@ impl CorrectionsFile {
             .coefficients
             .iter()
             .all(|p| p.re.iter().chain(&p.im).all(|v| v.is_finite()));
-        if !finite || !(file.lambda.is_finite() && file.lambda > 0.0) {
+        if !(finite && file.lambda.is_finite() && file.lambda > 0.0) {
             return Err(format_error("non-finite coefficient or λ".into()));
         }
         Ok(file)
@@ -346,22 +350,32 @@ mod tests {
         let mut other = cfg.clone();
         other.learning.harmonics = 5;
         let e = file.check(&other, &maneuver, path).unwrap_err().to_string();
-        assert!(e.starts_with("run/corrections.toml: made with 10 harmonics"), "{e}");
+        assert!(
+            e.starts_with("run/corrections.toml: made with 10 harmonics"),
+            "{e}"
+        );
         assert!(!e.contains('\n'));
 
         let mut longer = cfg.clone();
         longer.maneuver.length_m = 5.0;
         let m2 = FigureEight::design(&longer.maneuver).unwrap();
         let e = file.check(&longer, &m2, path).unwrap_err().to_string();
-        assert!(e.contains("maneuver.length_m = 4 (this experiment: 5)"), "{e}");
+        assert!(
+            e.contains("maneuver.length_m = 4 (this experiment: 5)"),
+            "{e}"
+        );
     }
 
     #[test]
     fn a_future_version_is_named() {
         let text = "format = \"quad-ilc corrections\"\nversion = 2\n";
-        let e = CorrectionsFile::parse(text, Path::new("x")).unwrap_err().to_string();
+        let e = CorrectionsFile::parse(text, Path::new("x"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("version 2 is not supported"), "{e}");
-        let e = CorrectionsFile::parse("a = 1\n", Path::new("x")).unwrap_err().to_string();
+        let e = CorrectionsFile::parse("a = 1\n", Path::new("x"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("not a corrections file"), "{e}");
     }
 }

@@ -400,7 +400,9 @@ mod tests {
             ..LearnerStatus::default()
         };
         let norms = &s.coefficient_norms[..=10];
-        r.header(&s.header, false, false).nums(&[0.0; 17]).nums(norms);
+        r.header(&s.header, false, false)
+            .nums(&[0.0; 17])
+            .nums(norms);
         assert_eq!(r.end().trim_end().split(',').count(), cols[5].len());
     }
 }

@@ -381,6 +381,10 @@ pub struct StatusJson {
     pub discarded: bool,
     pub speed_changed: bool,
     pub finished: bool,
+    #[serde(default)]
+    pub rolled_back: bool,
+    #[serde(default)]
+    pub clipped: bool,
     pub harmonics: u32,
     pub lambda: Num,
     pub period_s: Num,
@@ -408,6 +412,8 @@ impl From<&LearnerStatus> for StatusJson {
             discarded: has(LearnerStatus::EVENT_DISCARDED),
             speed_changed: has(LearnerStatus::EVENT_SPEED_CHANGED),
             finished: has(LearnerStatus::EVENT_FINISHED),
+            rolled_back: has(LearnerStatus::EVENT_ROLLED_BACK),
+            clipped: has(LearnerStatus::EVENT_CLIPPED),
             harmonics: s.harmonics,
             lambda: Num(s.lambda),
             period_s: Num(s.period_s),
@@ -444,7 +450,12 @@ impl From<&StatusJson> for LearnerStatus {
             samples_missing: s.samples_missing,
             ..LearnerStatus::default()
         };
-        for (k, v) in s.coefficient_norms_m.iter().take(MAX_HARMONICS + 1).enumerate() {
+        for (k, v) in s
+            .coefficient_norms_m
+            .iter()
+            .take(MAX_HARMONICS + 1)
+            .enumerate()
+        {
             out.coefficient_norms[k] = v.0;
         }
         out
@@ -618,7 +629,10 @@ mod tests {
         assert!(back.header.capture_time_s.is_nan());
         let mut b = back;
         b.header.capture_time_s = s.header.capture_time_s;
-        assert_eq!(b.coefficient_norms[2].to_bits(), s.coefficient_norms[2].to_bits());
+        assert_eq!(
+            b.coefficient_norms[2].to_bits(),
+            s.coefficient_norms[2].to_bits()
+        );
         assert_eq!(b.peak_error_m.to_bits(), s.peak_error_m.to_bits());
         assert_eq!(b.header.publish_mono_ns, 17);
 

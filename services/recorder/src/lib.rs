@@ -108,6 +108,9 @@ impl Stream {
 }
 
 /// One recorded sample.
+// The samples are plain fixed-size messages, copied once into a batch; a
+// correction (1.7 kB) is as rare as one per period.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Recorded {
     /// True vehicle state.

@@ -75,7 +75,10 @@ fn subscribe<T: Message>(
         match transport.subscriber::<T>(topic, base.with_buffer_size(buffer)) {
             Ok(s) => return Ok(s),
             Err(TransportError::IncompatibleSettings { .. }) => {
-                tracing::info!(topic, "topic exists with a smaller buffer; using the services'");
+                tracing::info!(
+                    topic,
+                    "topic exists with a smaller buffer; using the services'"
+                );
             }
             Err(e) => return Err(e.into()),
         }
@@ -199,7 +202,10 @@ fn run(cfg: &quad_ilc::config::Config, transport: &Transport, args: &Args) -> an
                 let (tx, handle) = writer.take().expect("writer present");
                 let _ = tx.send(ToWriter::Lost(assembler.lost()));
                 drop(tx);
-                tracing::info!(end_tick = assembler.end(), "run finished; closing the files");
+                tracing::info!(
+                    end_tick = assembler.end(),
+                    "run finished; closing the files"
+                );
                 closing = Some(handle);
                 ended = true;
             }

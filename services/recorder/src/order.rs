@@ -88,7 +88,9 @@ impl Assembler {
         match self.end {
             None => false,
             Some(end) => {
-                self.passed(end.saturating_sub(1)) && self.slots.is_empty() && self.pending.is_empty()
+                self.passed(end.saturating_sub(1))
+                    && self.slots.is_empty()
+                    && self.pending.is_empty()
             }
         }
     }

@@ -235,12 +235,14 @@ pub fn learner_status() -> Value {
             "header": header(),
             "period_index": integer("The period this verdict is about"),
             "iteration": integer("Measured iteration (0: no correction)"),
-            "events": integer("Bit set: 1 measured, 2 updated, 4 discarded, 8 speed changed, 16 finished"),
+            "events": integer("Bit set: 1 measured, 2 updated, 4 discarded, 8 speed changed, 16 finished, 32 rolled back, 64 clipped"),
             "measured": flag("An iteration's measurement completed with this period"),
             "updated": flag("A new correction was published"),
             "discarded": flag("The measurement was discarded (missing samples)"),
             "speed_changed": flag("λ changed; the correction was transferred by (29)"),
             "finished": flag("The schedule is complete"),
+            "rolled_back": flag("The divergence guard went back to the last good correction"),
+            "clipped": flag("The update was clipped to the correction and flight-volume bounds"),
             "harmonics": integer("Fourier order N"),
             "lambda": number("Speed factor λ"),
             "period_s": number("Period T/λ, s"),
@@ -298,6 +300,9 @@ mod tests {
         let p = &s["properties"]["pose"]["properties"];
         assert_eq!(p["position"]["title"], "foxglove.Vector3");
         assert_eq!(p["orientation"]["properties"]["w"]["type"], "number");
-        assert_eq!(s["properties"]["timestamp"]["properties"]["nsec"]["maximum"], 999999999);
+        assert_eq!(
+            s["properties"]["timestamp"]["properties"]["nsec"]["maximum"],
+            999999999
+        );
     }
 }

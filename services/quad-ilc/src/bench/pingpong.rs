@@ -92,6 +92,8 @@ pub struct PingPongRun {
     pub lost: u64,
     /// CPU time of the pong process over the paced series.
     pub cpu: Vec<CpuUse>,
+    /// True if ping and pong ran pinned to different cores.
+    pub pinned: bool,
 }
 
 struct Ping<'a> {
@@ -165,6 +167,16 @@ pub fn run(phase: &Phase) -> anyhow::Result<PingPongRun> {
         env: Vec::new(),
         log_path: dir.join("pong.log"),
     }])?;
+    // Spinning peers must not share a core (a spinner holds its core until
+    // its spin ends), so the spin ping-pong runs pinned, as iceoryx2's own
+    // benchmarks do: ping on core 0, pong on core 1.
+    let pinned = (plan.pin || spin > 0) && plan.cores >= 2;
+    let _pin = if pinned {
+        group.pin("pong", 1)?;
+        Some(super::procs::PinnedThread::new(0)?)
+    } else {
+        None
+    };
     let reactor = transport.reactor()?;
     let mut waiter = reactor.waiter();
     waiter.set_spin(Duration::from_micros(spin));
@@ -175,7 +187,10 @@ pub fn run(phase: &Phase) -> anyhow::Result<PingPongRun> {
         waiter,
         seq: 0,
     };
-    let mut out = PingPongRun::default();
+    let mut out = PingPongRun {
+        pinned,
+        ..PingPongRun::default()
+    };
 
     // Connected both ways once a round trip succeeds.
     let start = Instant::now();

@@ -86,6 +86,11 @@ pub fn run(phase: &Phase) -> anyhow::Result<PipelineRun> {
 
     let mut group = Group::default();
     group.spawn(specs)?;
+    for name in PROCESSES {
+        if let Some(cpu) = phase.core_for(name) {
+            group.pin(name, cpu)?;
+        }
+    }
     wait_until_flying(&mut group, &prefix)
         .with_context(|| format!("pipeline did not start (logs in {})", logs_dir.display()))?;
     sleep_watching(&mut group, phase.plan.warmup)?;

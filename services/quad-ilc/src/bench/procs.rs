@@ -94,6 +94,65 @@ impl Group {
     }
 }
 
+/// Pins process (or thread) `pid` to core `cpu` (0: the calling thread).
+pub fn pin(pid: u32, cpu: usize) -> anyhow::Result<()> {
+    use nix::sched::{sched_setaffinity, CpuSet};
+    let mut set = CpuSet::new();
+    set.set(cpu)
+        .map_err(|e| anyhow::anyhow!("cannot pin to core {cpu}: {e}"))?;
+    let pid = i32::try_from(pid).map_err(|_| anyhow::anyhow!("pid {pid} out of range"))?;
+    sched_setaffinity(nix::unistd::Pid::from_raw(pid), &set)
+        .map_err(|e| anyhow::anyhow!("cannot pin pid {pid} to core {cpu}: {e}"))
+}
+
+/// Pins the calling thread to core `cpu` until dropped (then restores its
+/// former affinity, so children started later are not pinned by inheritance).
+#[derive(Debug)]
+pub struct PinnedThread {
+    saved: nix::sched::CpuSet,
+}
+
+impl PinnedThread {
+    /// Pins the calling thread.
+    pub fn new(cpu: usize) -> anyhow::Result<Self> {
+        let saved = nix::sched::sched_getaffinity(nix::unistd::Pid::from_raw(0))
+            .map_err(|e| anyhow::anyhow!("cannot read the CPU affinity: {e}"))?;
+        pin(0, cpu)?;
+        Ok(Self { saved })
+    }
+}
+
+impl Drop for PinnedThread {
+    fn drop(&mut self) {
+        let _ = nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &self.saved);
+    }
+}
+
+impl Group {
+    /// Pins the child named `name` to core `cpu`, waiting up to 5 s for it
+    /// to appear in /proc (right after the spawn it may not have exec'ed yet).
+    pub fn pin(&mut self, name: &str, cpu: usize) -> anyhow::Result<()> {
+        let start = Instant::now();
+        loop {
+            self.cpu_times();
+            let pid = self
+                .specs
+                .iter()
+                .zip(&self.pids)
+                .find(|(s, _)| s.name == name)
+                .and_then(|(_, p)| *p);
+            if let Some(pid) = pid {
+                return pin(pid, cpu);
+            }
+            self.check()?;
+            if start.elapsed() > Duration::from_secs(5) {
+                bail!("cannot find the process {name} to pin it");
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+}
+
 /// CPU use over a window from the readings at its start and end.
 pub fn cpu_use(start: &[(String, Option<f64>)], end: &[(String, Option<f64>)]) -> Vec<CpuUse> {
     start

@@ -252,17 +252,29 @@ pub fn run(phase: &Phase) -> anyhow::Result<UdpRun> {
             log_path: dir.join(format!("{role}.log")),
         }])?;
         to_port = wait_for_port(&mut group, &port_file)?;
+        if let Some(cpu) = phase.core_for(role) {
+            group.pin(&format!("udp-{role}"), cpu)?;
+        }
     }
     let mocap_port = to_port;
 
     let stop = Arc::new(AtomicBool::new(false));
     let period = Duration::from_secs_f64(1.0 / plan.rate_hz);
+    let vehicle_core = phase.core_for("plant-sim");
+    let pinned = move || {
+        vehicle_core
+            .map(super::procs::PinnedThread::new)
+            .transpose()
+    };
     let sender = {
         let socket = vehicle.try_clone()?;
         let stop = stop.clone();
         std::thread::Builder::new()
             .name("udp-vehicle-send".into())
-            .spawn(move || send_states(socket, loopback(mocap_port), period, &stop))?
+            .spawn(move || {
+                let _pin = pinned()?;
+                send_states(socket, loopback(mocap_port), period, &stop)
+            })?
     };
     let receiver = {
         let rx = Receiver::new(
@@ -272,7 +284,10 @@ pub fn run(phase: &Phase) -> anyhow::Result<UdpRun> {
         let stop = stop.clone();
         std::thread::Builder::new()
             .name("udp-vehicle-recv".into())
-            .spawn(move || receive_commands(rx, lifetime, &stop))?
+            .spawn(move || {
+                let _pin = pinned()?;
+                receive_commands(rx, lifetime, &stop)
+            })?
     };
 
     let measured = (|| -> anyhow::Result<((u64, u64), Vec<CpuUse>)> {

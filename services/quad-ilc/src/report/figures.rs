@@ -43,6 +43,9 @@ pub fn register_font() {
 
 type DrawResult = Result<(), Box<dyn Error>>;
 
+/// One line of the tracking-error figure: legend, colour, width (px), points.
+type ErrorLine = (String, RGBColor, u32, Vec<(f64, f64)>);
+
 /// The data of one figure.
 enum Figure<'a> {
     Plane {
@@ -59,7 +62,7 @@ enum Figure<'a> {
     },
     Error {
         title: String,
-        series: Vec<(String, RGBColor, u32, Vec<(f64, f64)>)>,
+        series: Vec<ErrorLine>,
     },
 }
 
@@ -111,7 +114,12 @@ where
 }
 
 fn bounds<'a>(sets: impl Iterator<Item = &'a [(f64, f64)]>) -> (f64, f64, f64, f64) {
-    let mut b = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let mut b = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     for s in sets {
         for &(x, y) in s {
             if x.is_finite() && y.is_finite() {
@@ -172,12 +180,9 @@ where
         .max_light_lines(4)
         .draw()?;
     chart
-        .draw_series(DottedLineSeries::new(
-            nominal.iter().copied(),
-            0,
-            9,
-            |c| Circle::new(c, 2, BLACK.filled()),
-        ))?
+        .draw_series(DottedLineSeries::new(nominal.iter().copied(), 0, 9, |c| {
+            Circle::new(c, 2, BLACK.filled())
+        }))?
         .label("nominal p*")
         .legend(|(x, y)| {
             EmptyElement::at((x, y))
@@ -202,13 +207,19 @@ where
     }
     if let Some((label, points)) = first {
         chart
-            .draw_series(LineSeries::new(points.iter().copied(), RED_.stroke_width(4)))?
+            .draw_series(LineSeries::new(
+                points.iter().copied(),
+                RED_.stroke_width(4),
+            ))?
             .label(label.as_str())
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED_.stroke_width(4)));
     }
     if let Some((label, points)) = last {
         chart
-            .draw_series(LineSeries::new(points.iter().copied(), BLUE_.stroke_width(1)))?
+            .draw_series(LineSeries::new(
+                points.iter().copied(),
+                BLUE_.stroke_width(1),
+            ))?
             .label(label.as_str())
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE_.stroke_width(1)));
     }
@@ -309,14 +320,15 @@ where
             .filter_map(|r| r.2.get(k).map(|v| (r.0, v.max(floor))))
             .collect();
         chart
-            .draw_series(LineSeries::new(points.iter().copied(), color.stroke_width(2)))?
+            .draw_series(LineSeries::new(
+                points.iter().copied(),
+                color.stroke_width(2),
+            ))?
             .label(format!("k = {k}"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
-        chart.draw_series(
-            points
-                .iter()
-                .map(|&p| Circle::new(p, 3, color.filled())),
-        )?;
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3))
+            });
+        chart.draw_series(points.iter().map(|&p| Circle::new(p, 3, color.filled())))?;
     }
     chart
         .configure_series_labels()
@@ -329,19 +341,12 @@ where
     Ok(())
 }
 
-fn draw_error<DB>(
-    root: &DrawingArea<DB, Shift>,
-    title: &str,
-    series: &[(String, RGBColor, u32, Vec<(f64, f64)>)],
-) -> DrawResult
+fn draw_error<DB>(root: &DrawingArea<DB, Shift>, title: &str, series: &[ErrorLine]) -> DrawResult
 where
     DB: DrawingBackend,
     DB::ErrorType: 'static,
 {
-    let (lo, hi) = log_range(
-        series.iter().flat_map(|s| s.3.iter().map(|p| p.1)),
-        1e-2,
-    );
+    let (lo, hi) = log_range(series.iter().flat_map(|s| s.3.iter().map(|p| p.1)), 1e-2);
     let x_max = series
         .iter()
         .flat_map(|s| s.3.iter().map(|p| p.0))
@@ -440,7 +445,10 @@ pub fn write_all(
         .filter(|l| c.first.as_ref().is_none_or(|f| f.iteration != l.iteration));
     let lambda_text = match (&c.first, &c.last) {
         (Some(f), Some(l)) if (f.lambda - l.lambda).abs() > 1e-9 => {
-            format!("λ {:.2} → {:.2}, T = {:.2} s at the end", f.lambda, l.lambda, l.period_s)
+            format!(
+                "λ {:.2} → {:.2}, T = {:.2} s at the end",
+                f.lambda, l.lambda, l.period_s
+            )
         }
         (_, Some(l)) => format!("λ = {:.2}, T = {:.2} s", l.lambda, l.period_s),
         _ => "no iteration measured".to_string(),
@@ -504,11 +512,7 @@ pub fn write_all(
             })
             .collect();
         (
-            format!(
-                "{}: peak {:.1} cm",
-                describe(p),
-                100.0 * p.peak_error_m
-            ),
+            format!("{}: peak {:.1} cm", describe(p), 100.0 * p.peak_error_m),
             color,
             width,
             points,

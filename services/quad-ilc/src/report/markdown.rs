@@ -61,10 +61,7 @@ fn levels(records: &[IterationRecord]) -> Vec<&[IterationRecord]> {
 }
 
 fn rel(path: &Path, out: &Path) -> String {
-    path.strip_prefix(out)
-        .unwrap_or(path)
-        .display()
-        .to_string()
+    path.strip_prefix(out).unwrap_or(path).display().to_string()
 }
 
 /// The text of `report.md`.
@@ -186,10 +183,7 @@ pub fn report(
     }
     let lv = levels(records);
     if cfg.experiment.schedule == ScheduleKind::Ramp && !lv.is_empty() {
-        let settled: Vec<f64> = lv
-            .iter()
-            .filter_map(|l| l.last().map(max_of))
-            .collect();
+        let settled: Vec<f64> = lv.iter().filter_map(|l| l.last().map(max_of)).collect();
         let after: Vec<f64> = lv.iter().skip(1).map(|l| max_of(&l[0])).collect();
         let _ = writeln!(
             s,
@@ -248,8 +242,14 @@ pub fn report(
     }
 
     let _ = writeln!(s, "## Figures\n");
-    for f in figures.iter().filter(|f| f.extension().is_some_and(|e| e == "png")) {
-        let name = f.file_stem().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    for f in figures
+        .iter()
+        .filter(|f| f.extension().is_some_and(|e| e == "png"))
+    {
+        let name = f
+            .file_stem()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         let _ = writeln!(s, "![{name}]({})\n", rel(f, out));
     }
     let _ = writeln!(
