@@ -43,13 +43,20 @@ fn mocap(tick: u64, x: f64) -> MocapSample {
 fn observer_rejects_non_finite_mocap_samples() {
     let (prefix, dir) = support::unique("badmocap");
     let t = Transport::new("test", &prefix).unwrap();
-    let publisher = t.publisher::<MocapSample>(topics::MOCAP, rt(topics::MOCAP)).unwrap();
-    let estimates = t.subscriber::<StateEstimate>(topics::ESTIMATE, rt(topics::ESTIMATE).with_buffer_size(8)).unwrap();
+    let publisher = t
+        .publisher::<MocapSample>(topics::MOCAP, rt(topics::MOCAP))
+        .unwrap();
+    let estimates = t
+        .subscriber::<StateEstimate>(topics::ESTIMATE, rt(topics::ESTIMATE).with_buffer_size(8))
+        .unwrap();
     let (_observer, log) = service("observer", &prefix, &dir);
     let start = Instant::now();
     while publisher.subscriber_count() < 1 {
         let _ = publisher.update_connections();
-        assert!(start.elapsed() < Duration::from_secs(20), "observer did not subscribe");
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "observer did not subscribe"
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
     let mut seen = 0;
@@ -68,7 +75,12 @@ fn observer_rejects_non_finite_mocap_samples() {
         let deadline = Instant::now() + Duration::from_secs(5);
         loop {
             if let Some(e) = estimates.try_recv().unwrap() {
-                assert!(quad_ilc::msg::all_finite(&e.position) && quad_ilc::msg::all_finite(&e.velocity) && quad_ilc::msg::all_finite(&e.attitude), "non-finite estimate at tick {tick}: {e:?}");
+                assert!(
+                    quad_ilc::msg::all_finite(&e.position)
+                        && quad_ilc::msg::all_finite(&e.velocity)
+                        && quad_ilc::msg::all_finite(&e.attitude),
+                    "non-finite estimate at tick {tick}: {e:?}"
+                );
                 seen += 1;
                 break;
             }
@@ -80,24 +92,40 @@ fn observer_rejects_non_finite_mocap_samples() {
     drop(_observer);
     let text = std::fs::read_to_string(log).unwrap();
     let reported = text.matches("rejected a mocap sample").count();
-    assert_eq!(reported, bad, "every bad sample is counted and reported:\n{text}");
+    assert_eq!(
+        reported, bad,
+        "every bad sample is counted and reported:\n{text}"
+    );
 }
 
 #[test]
 fn controller_never_feeds_non_finite_estimates_to_the_control_law() {
     let (prefix, dir) = support::unique("badest");
     let t = Transport::new("test", &prefix).unwrap();
-    let publisher = t.publisher::<StateEstimate>(topics::ESTIMATE, rt(topics::ESTIMATE)).unwrap();
+    let publisher = t
+        .publisher::<StateEstimate>(topics::ESTIMATE, rt(topics::ESTIMATE))
+        .unwrap();
     // The controller waits for two command consumers and the learner's inputs.
-    let commands = t.subscriber::<Command>(topics::COMMAND, rt(topics::COMMAND)).unwrap();
-    let _commands2 = t.subscriber::<Command>(topics::COMMAND, rt(topics::COMMAND)).unwrap();
-    let _setpoints = t.subscriber::<SetpointSample>(topics::SETPOINT, rt(topics::SETPOINT)).unwrap();
-    let _periods = t.subscriber::<PeriodBoundary>(topics::PERIOD, rt(topics::PERIOD)).unwrap();
+    let commands = t
+        .subscriber::<Command>(topics::COMMAND, rt(topics::COMMAND))
+        .unwrap();
+    let _commands2 = t
+        .subscriber::<Command>(topics::COMMAND, rt(topics::COMMAND))
+        .unwrap();
+    let _setpoints = t
+        .subscriber::<SetpointSample>(topics::SETPOINT, rt(topics::SETPOINT))
+        .unwrap();
+    let _periods = t
+        .subscriber::<PeriodBoundary>(topics::PERIOD, rt(topics::PERIOD))
+        .unwrap();
     let (_controller, log) = service("controller", &prefix, &dir);
     let start = Instant::now();
     while publisher.subscriber_count() < 1 {
         let _ = publisher.update_connections();
-        assert!(start.elapsed() < Duration::from_secs(20), "controller did not subscribe");
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "controller did not subscribe"
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
     let mut fallbacks = 0;
@@ -124,15 +152,25 @@ fn controller_never_feeds_non_finite_estimates_to_the_control_law() {
             assert!(Instant::now() < deadline, "no command for tick {tick}");
             std::thread::sleep(Duration::from_micros(200));
         };
-        assert!(cmd.thrust_mps2.is_finite() && quad_ilc::msg::all_finite(&cmd.body_rates), "tick {tick}: {cmd:?}");
+        assert!(
+            cmd.thrust_mps2.is_finite() && quad_ilc::msg::all_finite(&cmd.body_rates),
+            "tick {tick}: {cmd:?}"
+        );
         if bad {
-            assert_eq!(cmd.fallback, 1, "a bad estimate makes the controller fall back");
+            assert_eq!(
+                cmd.fallback, 1,
+                "a bad estimate makes the controller fall back"
+            );
             fallbacks += 1;
         }
     }
     drop(_controller);
     let text = std::fs::read_to_string(log).unwrap();
-    assert_eq!(text.matches("estimate with non-finite values").count(), fallbacks, "{text}");
+    assert_eq!(
+        text.matches("estimate with non-finite values").count(),
+        fallbacks,
+        "{text}"
+    );
 }
 
 /// Same type name as the real estimate, another layout: what an old build would send.
@@ -147,11 +185,19 @@ struct OldEstimate {
 fn processes_built_with_another_message_layout_refuse_to_connect() {
     let (prefix, dir) = support::unique("layout");
     let t = Transport::new("old-build", &prefix).unwrap();
-    let _old = t.publisher::<OldEstimate>(topics::ESTIMATE, rt(topics::ESTIMATE)).unwrap();
+    let _old = t
+        .publisher::<OldEstimate>(topics::ESTIMATE, rt(topics::ESTIMATE))
+        .unwrap();
     let (mut controller, log) = service("controller", &prefix, &dir);
     let (status, _, _) = controller.wait_bounded(Duration::from_secs(20));
     assert!(!status.success());
     let text = std::fs::read_to_string(log).unwrap();
-    let line = text.lines().find(|l| l.contains("error")).unwrap_or_default();
-    assert!(line.contains("estimate") && line.contains("does not match"), "clear error naming the topic:\n{text}");
+    let line = text
+        .lines()
+        .find(|l| l.contains("error"))
+        .unwrap_or_default();
+    assert!(
+        line.contains("estimate") && line.contains("does not match"),
+        "clear error naming the topic:\n{text}"
+    );
 }

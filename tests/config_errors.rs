@@ -11,10 +11,19 @@ const BAD: &[(&str, &[&str])] = &[
     ("[plant]\nwobble = 1\n", &["wobble", "bad.toml:"]),
     ("[experiment]\niterations = \"many\"\n", &["iterations"]),
     ("[experiment]\nschedule = \"zigzag\"\n", &["zigzag"]),
-    ("[experiment]\nlambda = -1.0\n", &["experiment.lambda", "accepted"]),
+    (
+        "[experiment]\nlambda = -1.0\n",
+        &["experiment.lambda", "accepted"],
+    ),
     ("[experiment]\nlambda = nan\n", &["experiment.lambda"]),
-    ("[experiment]\nschedule = \"ramp\"\nlambda_start = 0.9\nlambda_end = 0.8\n", &["experiment.lambda_end"]),
-    ("[learning]\nharmonics = 0\n", &["learning.harmonics", "1..=32"]),
+    (
+        "[experiment]\nschedule = \"ramp\"\nlambda_start = 0.9\nlambda_end = 0.8\n",
+        &["experiment.lambda_end"],
+    ),
+    (
+        "[learning]\nharmonics = 0\n",
+        &["learning.harmonics", "1..=32"],
+    ),
     ("[learning]\nharmonics = 33\n", &["learning.harmonics"]),
     ("[learning]\nstep_size = 2.5\n", &["learning.step_size"]),
     ("[learning]\nstep_size = \"fast\"\n", &["fast"]),
@@ -23,18 +32,33 @@ const BAD: &[(&str, &[&str])] = &[
     ("[plant]\nthrust_gain = 0\n", &["plant.thrust_gain"]),
     ("[mocap]\nrate_hz = 300\n", &["mocap.rate_hz"]),
     ("[mocap]\nlatency_s = -0.1\n", &["mocap.latency_s"]),
-    ("[observer]\nbandwidth_rad_s = 0\n", &["observer.bandwidth_rad_s"]),
+    (
+        "[observer]\nbandwidth_rad_s = 0\n",
+        &["observer.bandwidth_rad_s"],
+    ),
     ("[controller]\ntau_xy_s = 0\n", &["controller.tau_xy_s"]),
-    ("[controller]\nthrust_max_mps2 = 5\n", &["controller.thrust_max_mps2"]),
-    ("[safety]\nguard_step_reduction = 1.5\n", &["safety.guard_step_reduction"]),
+    (
+        "[controller]\nthrust_max_mps2 = 5\n",
+        &["controller.thrust_max_mps2"],
+    ),
+    (
+        "[safety]\nguard_step_reduction = 1.5\n",
+        &["safety.guard_step_reduction"],
+    ),
     ("[maneuver]\nlength_m = -1.0\n", &["length_m"]),
     ("[maneuver]\nthrust_max_mps2 = 9.0\n", &["thrust_max_mps2"]),
     ("[launch]\nclock = \"sundial\"\n", &["sundial"]),
 ];
 
 fn run(args: &[&str]) -> (Option<i32>, String) {
-    let out = Command::new(support::bin("quad-ilc")).args(args).output().expect("quad-ilc runs");
-    (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+    let out = Command::new(support::bin("quad-ilc"))
+        .args(args)
+        .output()
+        .expect("quad-ilc runs");
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }
 
 #[test]
@@ -45,14 +69,22 @@ fn every_bad_config_is_one_line_naming_the_key_and_exit_2() {
         let path = support::write_config(&dir, "bad.toml", text);
         let out = dir.join("out");
         for sub in ["simulate", "launch"] {
-            let (code, stderr) = run(&[sub, "--config", path.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+            let (code, stderr) = run(&[
+                sub,
+                "--config",
+                path.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ]);
             let lines: Vec<&str> = stderr.lines().collect();
             let ok = code == Some(2)
                 && lines.len() == 1
                 && !stderr.contains("panicked")
                 && needles.iter().all(|n| lines[0].contains(n));
             if !ok {
-                failures.push(format!("{sub} with {text:?}: exit {code:?}, stderr {stderr:?}"));
+                failures.push(format!(
+                    "{sub} with {text:?}: exit {code:?}, stderr {stderr:?}"
+                ));
             }
         }
     }
@@ -61,7 +93,13 @@ fn every_bad_config_is_one_line_naming_the_key_and_exit_2() {
 
 #[test]
 fn a_missing_config_file_is_one_line_and_exit_2() {
-    let (code, stderr) = run(&["simulate", "--config", "/nonexistent/x.toml", "--out", "/tmp/unused"]);
+    let (code, stderr) = run(&[
+        "simulate",
+        "--config",
+        "/nonexistent/x.toml",
+        "--out",
+        "/tmp/unused",
+    ]);
     assert_eq!(code, Some(2));
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
     assert!(stderr.contains("/nonexistent/x.toml"));
@@ -75,7 +113,8 @@ fn every_launch_config_in_the_repository_is_valid() {
         let p = entry.path();
         if p.extension().is_some_and(|e| e == "toml") {
             let text = std::fs::read_to_string(&p).unwrap();
-            quad_ilc::config::Config::from_toml(&text, &p.display().to_string()).unwrap_or_else(|e| panic!("{e}"));
+            quad_ilc::config::Config::from_toml(&text, &p.display().to_string())
+                .unwrap_or_else(|e| panic!("{e}"));
             n += 1;
         }
     }

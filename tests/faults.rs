@@ -33,7 +33,10 @@ fn vehicle_flies_its_failsafe_when_the_controller_is_killed() {
     }
     let transport = Transport::new("test", &prefix).unwrap();
     let states = transport
-        .subscriber::<VehicleState>(topics::VEHICLE_STATE, topic_options(topics::VEHICLE_STATE, ClockMode::RealTime))
+        .subscriber::<VehicleState>(
+            topics::VEHICLE_STATE,
+            topic_options(topics::VEHICLE_STATE, ClockMode::RealTime),
+        )
         .unwrap();
     procs.push(("plant-sim".into(), start("plant-sim", &cfg, &prefix, &dir)));
     let reactor = transport.reactor().unwrap();
@@ -61,7 +64,11 @@ fn vehicle_flies_its_failsafe_when_the_controller_is_killed() {
     let controller = procs.iter().position(|(n, _)| n == "controller").unwrap();
     let pid = procs[controller].1.pid();
     let killed_at = mono_ns();
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), nix::sys::signal::Signal::SIGKILL).unwrap();
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(pid as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
     let first = loop {
         let s = next(Duration::from_secs(5));
         if s.failsafe == 1 {
@@ -69,8 +76,14 @@ fn vehicle_flies_its_failsafe_when_the_controller_is_killed() {
         }
     };
     let detection_s = (first.header.publish_mono_ns.saturating_sub(killed_at)) as f64 * 1e-9;
-    println!("plant-sim entered its failsafe {:.1} ms after the controller was killed", detection_s * 1e3);
-    assert!(detection_s < 1.0, "failsafe after {detection_s} s (timeout 0.1 s)");
+    println!(
+        "plant-sim entered its failsafe {:.1} ms after the controller was killed",
+        detection_s * 1e3
+    );
+    assert!(
+        detection_s < 1.0,
+        "failsafe after {detection_s} s (timeout 0.1 s)"
+    );
     // It keeps flying the failsafe: slowing down and descending, never the last command.
     let z0 = first.position[2];
     let t0 = first.header.time_s;
@@ -79,10 +92,23 @@ fn vehicle_flies_its_failsafe_when_the_controller_is_killed() {
         last = next(Duration::from_secs(5));
         assert_eq!(last.failsafe, 1);
     }
-    println!("after 2 s of failsafe: speed {:.2} m/s, descended {:.2} m", speed(&last), z0 - last.position[2]);
+    println!(
+        "after 2 s of failsafe: speed {:.2} m/s, descended {:.2} m",
+        speed(&last),
+        z0 - last.position[2]
+    );
     assert!(speed(&last) < 0.5, "horizontal speed {}", speed(&last));
-    assert!(last.position[2] < z0 - 0.2, "descends: {} → {}", z0, last.position[2]);
-    assert!(last.velocity[2] < -0.1 && last.velocity[2] > -1.0, "gentle descent {}", last.velocity[2]);
+    assert!(
+        last.position[2] < z0 - 0.2,
+        "descends: {} → {}",
+        z0,
+        last.position[2]
+    );
+    assert!(
+        last.velocity[2] < -0.1 && last.velocity[2] > -1.0,
+        "gentle descent {}",
+        last.velocity[2]
+    );
     drop(procs);
     let left = support::wait_no_processes(&prefix, Duration::from_secs(5));
     assert!(left.is_empty(), "{left:?}");
@@ -95,10 +121,19 @@ fn a_restarted_learner_resumes_from_the_correction_in_force() {
     let cfg = support::write_config(&dir, "rt.toml", "[experiment]\niterations = 100\n");
     let transport = Transport::new("test", &prefix).unwrap();
     let statuses = transport
-        .subscriber::<LearnerStatus>(topics::LEARNER_STATUS, topic_options(topics::LEARNER_STATUS, ClockMode::RealTime))
+        .subscriber::<LearnerStatus>(
+            topics::LEARNER_STATUS,
+            topic_options(topics::LEARNER_STATUS, ClockMode::RealTime),
+        )
         .unwrap();
     let mut procs: Vec<(String, Guard)> = Vec::new();
-    for name in ["learner", "controller", "observer", "mocap-feed", "plant-sim"] {
+    for name in [
+        "learner",
+        "controller",
+        "observer",
+        "mocap-feed",
+        "plant-sim",
+    ] {
         procs.push((name.into(), start(name, &cfg, &prefix, &dir)));
     }
     let reactor = transport.reactor().unwrap();
@@ -112,7 +147,10 @@ fn a_restarted_learner_resumes_from_the_correction_in_force() {
                     return s;
                 }
             }
-            assert!(Instant::now() < end, "no measured iteration within {limit:?}");
+            assert!(
+                Instant::now() < end,
+                "no measured iteration within {limit:?}"
+            );
             waiter.wait(Duration::from_millis(200)).unwrap();
         }
     };
@@ -124,7 +162,11 @@ fn a_restarted_learner_resumes_from_the_correction_in_force() {
     assert!(max(&second) < 0.3 * max(&first));
     // Kill the learner right after it published correction 2, then start a new one.
     let i = procs.iter().position(|(n, _)| n == "learner").unwrap();
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(procs[i].1.pid() as i32), nix::sys::signal::Signal::SIGKILL).unwrap();
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(procs[i].1.pid() as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
     let _ = procs[i].1.wait_bounded(Duration::from_secs(5));
     procs[i].1 = start("learner", &cfg, &prefix, &dir);
     let resumed = measured(Duration::from_secs(60));
@@ -135,8 +177,16 @@ fn a_restarted_learner_resumes_from_the_correction_in_force() {
         resumed.iteration,
         max(&resumed)
     );
-    assert!(resumed.iteration >= 2, "iteration count continues: {}", resumed.iteration);
-    assert!(max(&resumed) < 0.3 * max(&first), "no jump after the restart: {}", max(&resumed));
+    assert!(
+        resumed.iteration >= 2,
+        "iteration count continues: {}",
+        resumed.iteration
+    );
+    assert!(
+        max(&resumed) < 0.3 * max(&first),
+        "no jump after the restart: {}",
+        max(&resumed)
+    );
     let log = std::fs::read_to_string(dir.join("learner.log")).unwrap();
     assert!(log.contains("resumed from the correction"), "{log}");
     drop(procs);

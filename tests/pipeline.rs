@@ -21,13 +21,21 @@ fn simulate(config: &std::path::Path, out: &std::path::Path) -> Vec<u8> {
         .arg(out)
         .output()
         .expect("simulate runs");
-    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
     std::fs::read(out.join("summary.json")).expect("summary")
 }
 
 fn launch_cmd(config: &std::path::Path, out: &std::path::Path, prefix: &str) -> Command {
     let mut c = Command::new(support::bin("quad-ilc"));
-    c.args(["launch", "--config"]).arg(config).arg("--out").arg(out).args(["--prefix", prefix]);
+    c.args(["launch", "--config"])
+        .arg(config)
+        .arg("--out")
+        .arg(out)
+        .args(["--prefix", prefix]);
     c
 }
 
@@ -57,7 +65,10 @@ fn wait_for_line(rx: &mpsc::Receiver<String>, needle: &str, limit: Duration) -> 
             }
         }
     }
-    panic!("no line containing {needle:?} within {limit:?}; saw:\n{}", seen.join("\n"));
+    panic!(
+        "no line containing {needle:?} within {limit:?}; saw:\n{}",
+        seen.join("\n")
+    );
 }
 
 fn collect_rest(rx: &mpsc::Receiver<String>) -> String {
@@ -71,9 +82,15 @@ fn collect_rest(rx: &mpsc::Receiver<String>) -> String {
 
 fn assert_clean(prefix: &str) {
     let left = support::wait_no_processes(prefix, Duration::from_secs(5));
-    assert!(left.is_empty(), "processes of {prefix} left behind: {left:?}");
+    assert!(
+        left.is_empty(),
+        "processes of {prefix} left behind: {left:?}"
+    );
     let files = support::iceoryx_files(prefix);
-    assert!(files.is_empty(), "iceoryx2 resources of {prefix} left behind: {files:?}");
+    assert!(
+        files.is_empty(),
+        "iceoryx2 resources of {prefix} left behind: {files:?}"
+    );
 }
 
 #[test]
@@ -85,10 +102,22 @@ fn lockstep_launch_reproduces_simulate_bit_for_bit() {
     let (status, _, stderr) = g.wait_bounded(Duration::from_secs(120));
     assert!(status.success(), "launch failed:\n{stderr}");
     let piped = std::fs::read(dir.join("launch/summary.json")).unwrap();
-    assert_eq!(String::from_utf8_lossy(&reference), String::from_utf8_lossy(&piped));
+    assert_eq!(
+        String::from_utf8_lossy(&reference),
+        String::from_utf8_lossy(&piped)
+    );
     assert_eq!(reference, piped);
-    for p in ["learner", "controller", "observer", "mocap-feed", "plant-sim"] {
-        assert!(dir.join(format!("launch/logs/{p}.log")).exists(), "log of {p}");
+    for p in [
+        "learner",
+        "controller",
+        "observer",
+        "mocap-feed",
+        "plant-sim",
+    ] {
+        assert!(
+            dir.join(format!("launch/logs/{p}.log")).exists(),
+            "log of {p}"
+        );
     }
     assert_clean(&prefix);
 }
@@ -104,8 +133,14 @@ fn two_launches_at_once_do_not_interfere() {
     let (sa, _, ea) = a.wait_bounded(Duration::from_secs(120));
     let (sb, _, eb) = b.wait_bounded(Duration::from_secs(120));
     assert!(sa.success() && sb.success(), "{ea}\n{eb}");
-    assert_eq!(std::fs::read(dir.join("a/summary.json")).unwrap(), reference);
-    assert_eq!(std::fs::read(dir.join("b/summary.json")).unwrap(), reference);
+    assert_eq!(
+        std::fs::read(dir.join("a/summary.json")).unwrap(),
+        reference
+    );
+    assert_eq!(
+        std::fs::read(dir.join("b/summary.json")).unwrap(),
+        reference
+    );
     assert_clean(&prefix_a);
     assert_clean(&prefix_b);
 }
@@ -113,17 +148,35 @@ fn two_launches_at_once_do_not_interfere() {
 #[test]
 fn real_time_run_shows_the_error_falling() {
     let (prefix, dir) = support::unique("rt");
-    let cfg = support::write_config(&dir, "rt.toml", "[experiment]\nlambda = 0.7\niterations = 2\n[launch]\nclock = \"real-time\"\n");
+    let cfg = support::write_config(
+        &dir,
+        "rt.toml",
+        "[experiment]\nlambda = 0.7\niterations = 2\n[launch]\nclock = \"real-time\"\n",
+    );
     let mut g = Guard::spawn(&mut launch_cmd(&cfg, &dir.join("out"), &prefix));
     // 1 + 3 × 2 periods of 4.7 s in real time.
     let (status, _, stderr) = g.wait_bounded(Duration::from_secs(120));
     assert!(status.success(), "launch failed:\n{stderr}");
-    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("out/summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("out/summary.json")).unwrap()).unwrap();
     let its = summary["iterations"].as_array().unwrap();
     assert_eq!(its.len(), 3, "{summary}");
-    let max = |i: usize| its[i]["coefficient_norms_m"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).fold(0.0, f64::max);
+    let max = |i: usize| {
+        its[i]["coefficient_norms_m"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .fold(0.0, f64::max)
+    };
     assert!(max(0) > 0.5, "initial error {}", max(0));
-    assert!(max(1) < 0.5 * max(0) && max(2) < 0.2 * max(0), "no fall: {} {} {}", max(0), max(1), max(2));
+    assert!(
+        max(1) < 0.5 * max(0) && max(2) < 0.2 * max(0),
+        "no fall: {} {} {}",
+        max(0),
+        max(1),
+        max(2)
+    );
     assert_clean(&prefix);
 }
 
@@ -134,10 +187,17 @@ fn ctrl_c_stops_every_process_and_leaves_nothing_behind() {
     let mut g = Guard::spawn(&mut launch_cmd(&cfg, &dir.join("out"), &prefix));
     let rx = stderr_lines(&mut g);
     wait_for_line(&rx, "all processes connected", Duration::from_secs(30));
-    nix::sys::signal::kill(nix::unistd::Pid::from_raw(g.pid() as i32), nix::sys::signal::Signal::SIGINT).unwrap();
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(g.pid() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
     let (status, _, _) = g.wait_bounded(Duration::from_secs(10));
     assert_eq!(status.code(), Some(130), "interrupted exit code");
-    assert!(dir.join("out/summary.json").exists(), "data already produced is kept");
+    assert!(
+        dir.join("out/summary.json").exists(),
+        "data already produced is kept"
+    );
     assert_clean(&prefix);
 }
 
@@ -145,7 +205,13 @@ fn ctrl_c_stops_every_process_and_leaves_nothing_behind() {
 fn kill_9_of_each_process_is_reported_by_name_and_cleaned_up() {
     let (prefix, dir) = support::unique("kill");
     let cfg = support::write_config(&dir, "long.toml", "[experiment]\niterations = 10000\n");
-    for victim in ["learner", "controller", "observer", "mocap-feed", "plant-sim"] {
+    for victim in [
+        "learner",
+        "controller",
+        "observer",
+        "mocap-feed",
+        "plant-sim",
+    ] {
         let out = dir.join(victim);
         let mut g = Guard::spawn(&mut launch_cmd(&cfg, &out, &prefix));
         let rx = stderr_lines(&mut g);
@@ -153,16 +219,28 @@ fn kill_9_of_each_process_is_reported_by_name_and_cleaned_up() {
         let pid = support::pids_with(&prefix)
             .into_iter()
             .find(|p| {
-                std::fs::read_to_string(format!("/proc/{p}/comm")).map(|c| c.trim() == victim).unwrap_or(false)
+                std::fs::read_to_string(format!("/proc/{p}/comm"))
+                    .map(|c| c.trim() == victim)
+                    .unwrap_or(false)
             })
             .unwrap_or_else(|| panic!("no {victim} process"));
-        nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), nix::sys::signal::Signal::SIGKILL).unwrap();
+        nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(pid as i32),
+            nix::sys::signal::Signal::SIGKILL,
+        )
+        .unwrap();
         let (status, _, _) = g.wait_bounded(Duration::from_secs(15));
         let rest = collect_rest(&rx);
         assert!(!status.success(), "launcher must fail when {victim} dies");
-        assert!(rest.contains(&format!("{victim} was killed by signal 9")), "report names {victim}:\n{rest}");
+        assert!(
+            rest.contains(&format!("{victim} was killed by signal 9")),
+            "report names {victim}:\n{rest}"
+        );
         let left = support::wait_no_processes(&prefix, Duration::from_secs(5));
-        assert!(left.is_empty(), "processes left after killing {victim}: {left:?}");
+        assert!(
+            left.is_empty(),
+            "processes left after killing {victim}: {left:?}"
+        );
     }
     // The same prefix works again with no manual cleanup.
     let short = support::write_config(&dir, "short.toml", "[experiment]\niterations = 1\n");
@@ -174,16 +252,32 @@ fn kill_9_of_each_process_is_reported_by_name_and_cleaned_up() {
 
 #[test]
 fn every_service_runs_on_its_own() {
-    for s in ["plant-sim", "mocap-feed", "observer", "controller", "learner"] {
-        let out = Command::new(support::bin(s)).arg("--help").output().unwrap();
+    for s in [
+        "plant-sim",
+        "mocap-feed",
+        "observer",
+        "controller",
+        "learner",
+    ] {
+        let out = Command::new(support::bin(s))
+            .arg("--help")
+            .output()
+            .unwrap();
         assert!(out.status.success(), "{s} --help");
         let text = String::from_utf8_lossy(&out.stdout);
-        assert!(text.contains("--config") && text.contains("--prefix"), "{s} --help:\n{text}");
+        assert!(
+            text.contains("--config") && text.contains("--prefix"),
+            "{s} --help:\n{text}"
+        );
     }
     // A bad config is one line and exit code 2, for a service alone.
     let (_, dir) = support::unique("badcfg");
     let cfg = support::write_config(&dir, "bad.toml", "[plant]\nwobble = 1\n");
-    let out = Command::new(support::bin("observer")).arg("--config").arg(&cfg).output().unwrap();
+    let out = Command::new(support::bin("observer"))
+        .arg("--config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     let lines: Vec<_> = err.lines().filter(|l| l.contains("error")).collect();

@@ -53,10 +53,12 @@ fn key_at(text: &str, at: usize) -> Option<String> {
     if key.is_empty() || key.starts_with('[') || !line.contains('=') {
         return None;
     }
-    let section = text[..start]
-        .lines()
-        .rev()
-        .find_map(|l| l.trim().strip_prefix('[').and_then(|l| l.strip_suffix(']')).map(str::to_owned));
+    let section = text[..start].lines().rev().find_map(|l| {
+        l.trim()
+            .strip_prefix('[')
+            .and_then(|l| l.strip_suffix(']'))
+            .map(str::to_owned)
+    });
     Some(match section {
         Some(s) => format!("{s}.{key}"),
         None => key.to_string(),

@@ -194,14 +194,19 @@ impl ControllerStage {
             let hold = *self.hold_position.get_or_insert(position);
             let r = *msg::quat(est.attitude).to_rotation_matrix().matrix();
             // A non-finite velocity never enters the law: damp on zero instead.
-            let velocity = if msg::all_finite(&est.velocity) { velocity } else { Vec3::zeros() };
+            let velocity = if msg::all_finite(&est.velocity) {
+                velocity
+            } else {
+                Vec3::zeros()
+            };
             let out = self.law.compute(&hold, &position, &velocity, &r);
             (out.thrust, out.body_rates, 1)
         } else {
             (GRAVITY, Vec3::zeros(), 1)
         };
         // Whatever happened above, only finite commands leave the controller.
-        let (thrust, rates, fallback) = if thrust.is_finite() && rates.iter().all(|w| w.is_finite()) {
+        let (thrust, rates, fallback) = if thrust.is_finite() && rates.iter().all(|w| w.is_finite())
+        {
             (thrust, rates, fallback)
         } else {
             (GRAVITY, Vec3::zeros(), 1)

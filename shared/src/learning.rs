@@ -233,13 +233,37 @@ impl Default for SafetyConfig {
 impl SafetyConfig {
     /// Checks every field against its accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("safety.guard_growth_factor", self.guard_growth_factor, 1.0, 100.0)?;
-        check_range("safety.guard_peak_error_m", self.guard_peak_error_m, 0.001, 1000.0)?;
+        check_range(
+            "safety.guard_growth_factor",
+            self.guard_growth_factor,
+            1.0,
+            100.0,
+        )?;
+        check_range(
+            "safety.guard_peak_error_m",
+            self.guard_peak_error_m,
+            0.001,
+            1000.0,
+        )?;
         check_range("safety.guard_floor_m", self.guard_floor_m, 0.0, 100.0)?;
-        check_range("safety.guard_step_reduction", self.guard_step_reduction, 0.01, 0.99)?;
-        check_range("safety.max_correction_m", self.max_correction_m, 0.0, 1000.0)?;
+        check_range(
+            "safety.guard_step_reduction",
+            self.guard_step_reduction,
+            0.01,
+            0.99,
+        )?;
+        check_range(
+            "safety.max_correction_m",
+            self.max_correction_m,
+            0.0,
+            1000.0,
+        )?;
         for i in 0..3 {
-            let key = ["safety.volume_max_m[0]", "safety.volume_max_m[1]", "safety.volume_max_m[2]"][i];
+            let key = [
+                "safety.volume_max_m[0]",
+                "safety.volume_max_m[1]",
+                "safety.volume_max_m[2]",
+            ][i];
             check_range(key, self.volume_max_m[i], self.volume_min_m[i], 1e6)?;
         }
         Ok(())
@@ -255,7 +279,9 @@ impl SafetyConfig {
             let p_bar = correction.synthesize(t, omega0).0;
             let p_hat = maneuver.sample_scaled(t, lambda).position + p_bar;
             (0..3).all(|a| {
-                p_bar[a].abs() <= self.max_correction_m && p_hat[a] >= self.volume_min_m[a] && p_hat[a] <= self.volume_max_m[a]
+                p_bar[a].abs() <= self.max_correction_m
+                    && p_hat[a] >= self.volume_min_m[a]
+                    && p_hat[a] <= self.volume_max_m[a]
             })
         })
     }
@@ -486,7 +512,8 @@ impl Learner {
         } else {
             PeriodAccumulator::default()
         };
-        let ours = acc.period == Some(b.ended_period) && !acc.foreign && acc.iteration == self.iteration;
+        let ours =
+            acc.period == Some(b.ended_period) && !acc.foreign && acc.iteration == self.iteration;
         if self.finished || !ours {
             if self.finished {
                 status.events |= LearnerStatus::EVENT_FINISHED;
@@ -626,7 +653,10 @@ impl Learner {
             }
             self.level += 1;
             self.updates_at_level = 0;
-            if self.clip(&transfer_speed(&before, lambda, next, self.nominal_period, &self.axes), next) {
+            if self.clip(
+                &transfer_speed(&before, lambda, next, self.nominal_period, &self.axes),
+                next,
+            ) {
                 status.events |= LearnerStatus::EVENT_CLIPPED;
             }
             status.events |= LearnerStatus::EVENT_SPEED_CHANGED;
@@ -698,10 +728,15 @@ impl Learner {
         self.iteration = c.iteration;
         let levels = &self.schedule.levels;
         self.level = (0..levels.len())
-            .min_by(|&a, &b| (levels[a].lambda - c.lambda).abs().total_cmp(&(levels[b].lambda - c.lambda).abs()))
+            .min_by(|&a, &b| {
+                (levels[a].lambda - c.lambda)
+                    .abs()
+                    .total_cmp(&(levels[b].lambda - c.lambda).abs())
+            })
             .unwrap_or(0);
         let before: u64 = levels[..self.level].iter().map(|l| l.updates as u64).sum();
-        self.updates_at_level = (c.iteration.saturating_sub(before) as u32).min(levels[self.level].updates);
+        self.updates_at_level =
+            (c.iteration.saturating_sub(before) as u32).min(levels[self.level].updates);
         self.periods_flown = 0;
         self.measured.clear();
         true

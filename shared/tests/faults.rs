@@ -43,7 +43,13 @@ fn mocap_outages_from_one_sample_to_half_a_second() {
     // The outage starts in the measured period of iteration 1 (periods of 4.694 s:
     // period 0 settles, 1 measures iteration 0, 2 settles, 3 measures iteration 1).
     let start = 3.0 * 4.694 + 1.0;
-    for (duration, expect_stale, expect_discard) in [(0.005, false, false), (0.05, false, false), (0.1, true, false), (0.15, true, true), (0.5, true, true)] {
+    for (duration, expect_stale, expect_discard) in [
+        (0.005, false, false),
+        (0.05, false, false),
+        (0.1, true, false),
+        (0.15, true, true),
+        (0.5, true, true),
+    ] {
         let cfg = config(&format!(
             "[experiment]\niterations = 12\n[learning]\nmax_missing_fraction = 0.02\n[mocap]\ndropout_probability = 0.0\noutage_start_s = {start}\noutage_duration_s = {duration}\n"
         ));
@@ -59,18 +65,35 @@ fn mocap_outages_from_one_sample_to_half_a_second() {
             log.first_fallback_s.map(|t| t - start),
             log.statuses.iter().filter(|s| s.events & LearnerStatus::EVENT_DISCARDED != 0).count()
         );
-        assert_eq!(stale_after.is_some(), expect_stale, "stale flag for a {duration} s outage");
+        assert_eq!(
+            stale_after.is_some(),
+            expect_stale,
+            "stale flag for a {duration} s outage"
+        );
         if let Some(dt) = stale_after {
             // The observer's limit is 0.1 s of missing frames (after the 8 ms latency).
             assert!(dt > 0.09 && dt < 0.13, "stale after {dt} s");
-            assert!(log.first_fallback_s.is_some(), "controller falls back on a stale estimate");
+            assert!(
+                log.first_fallback_s.is_some(),
+                "controller falls back on a stale estimate"
+            );
         }
-        let discarded = log.statuses.iter().any(|s| s.events & LearnerStatus::EVENT_DISCARDED != 0 && s.samples_missing > 0);
-        assert_eq!(discarded, expect_discard, "discard for a {duration} s outage");
+        let discarded = log
+            .statuses
+            .iter()
+            .any(|s| s.events & LearnerStatus::EVENT_DISCARDED != 0 && s.samples_missing > 0);
+        assert_eq!(
+            discarded, expect_discard,
+            "discard for a {duration} s outage"
+        );
         // Learning converges all the same.
         let last = out.records.last().unwrap();
         assert_eq!(last.index, 12);
-        assert!(max_norm(last) < 0.02, "after a {duration} s outage: {:?}", last.coefficient_norms_m);
+        assert!(
+            max_norm(last) < 0.02,
+            "after a {duration} s outage: {:?}",
+            last.coefficient_norms_m
+        );
     }
 }
 
@@ -79,21 +102,61 @@ fn divergence_guard_rolls_back_and_keeps_the_error_bounded() {
     // A sluggish vehicle (60 ms lags, 30 ms latency) on which learning at λ = 1
     // from zero diverges: the nominal model's phase is wrong at the high harmonics.
     let base = "[experiment]\nlambda = 1.0\niterations = 10\n[plant]\nrate_lag_s = 0.06\nthrust_lag_s = 0.06\ncommand_latency_s = 0.03\n";
-    let off = run_in_process(&config(&format!("{base}[safety]\nguard = false\n")), None, &mut NoMonitor).unwrap();
-    let on = run_in_process(&config(&format!("{base}[safety]\nguard = true\nguard_peak_error_m = 3.5\n")), None, &mut NoMonitor).unwrap();
-    let peak = |rs: &[quad_ilc::learning::IterationRecord]| rs.iter().map(|r| r.peak_error_m).fold(0.0, f64::max);
+    let off = run_in_process(
+        &config(&format!("{base}[safety]\nguard = false\n")),
+        None,
+        &mut NoMonitor,
+    )
+    .unwrap();
+    let on = run_in_process(
+        &config(&format!(
+            "{base}[safety]\nguard = true\nguard_peak_error_m = 3.5\n"
+        )),
+        None,
+        &mut NoMonitor,
+    )
+    .unwrap();
+    let peak = |rs: &[quad_ilc::learning::IterationRecord]| {
+        rs.iter().map(|r| r.peak_error_m).fold(0.0, f64::max)
+    };
     let uncorrected = on.records[0].peak_error_m;
-    println!("peak error without guard {:.2} m, with guard {:.2} m, uncorrected {:.2} m", peak(&off.records), peak(&on.records), uncorrected);
-    assert!(peak(&off.records) > 2.0 * uncorrected, "the unguarded run must diverge for this test to mean anything");
-    assert!(peak(&on.records) < 1.5 * uncorrected, "guarded peak {}", peak(&on.records));
-    let rollbacks: Vec<_> = on.statuses.iter().filter(|s| s.events & LearnerStatus::EVENT_ROLLED_BACK != 0).collect();
+    println!(
+        "peak error without guard {:.2} m, with guard {:.2} m, uncorrected {:.2} m",
+        peak(&off.records),
+        peak(&on.records),
+        uncorrected
+    );
+    assert!(
+        peak(&off.records) > 2.0 * uncorrected,
+        "the unguarded run must diverge for this test to mean anything"
+    );
+    assert!(
+        peak(&on.records) < 1.5 * uncorrected,
+        "guarded peak {}",
+        peak(&on.records)
+    );
+    let rollbacks: Vec<_> = on
+        .statuses
+        .iter()
+        .filter(|s| s.events & LearnerStatus::EVENT_ROLLED_BACK != 0)
+        .collect();
     assert!(!rollbacks.is_empty(), "the guard reports its rollbacks");
     // Each rollback halves the step.
     let steps: Vec<f64> = on.records.iter().map(|r| r.step_size).collect();
-    assert!(steps.windows(2).any(|w| w[1] <= 0.5 * w[0] + 1e-12), "{steps:?}");
+    assert!(
+        steps.windows(2).any(|w| w[1] <= 0.5 * w[0] + 1e-12),
+        "{steps:?}"
+    );
     // The defaults never trigger on the paper's experiments.
-    let normal = run_in_process(&config("[experiment]\niterations = 10\n"), None, &mut NoMonitor).unwrap();
-    assert!(normal.statuses.iter().all(|s| s.events & (LearnerStatus::EVENT_ROLLED_BACK | LearnerStatus::EVENT_CLIPPED) == 0));
+    let normal = run_in_process(
+        &config("[experiment]\niterations = 10\n"),
+        None,
+        &mut NoMonitor,
+    )
+    .unwrap();
+    assert!(normal.statuses.iter().all(|s| s.events
+        & (LearnerStatus::EVENT_ROLLED_BACK | LearnerStatus::EVENT_CLIPPED)
+        == 0));
 }
 
 /// Tracks the set point's extent.
@@ -126,9 +189,19 @@ fn corrections_are_clipped_to_the_flight_volume_and_amplitude() {
     let cfg = config("[experiment]\niterations = 4\n[safety]\nvolume_min_m = [-1.2, -2.0, 0.5]\nvolume_max_m = [5.2, 2.0, 3.0]\nmax_correction_m = 1.5\n");
     let mut extent = SetpointBox::default();
     let out = run_in_process(&cfg, None, &mut extent).unwrap();
-    let clipped = out.statuses.iter().filter(|s| s.events & LearnerStatus::EVENT_CLIPPED != 0).count();
-    println!("clipped updates: {clipped}; set point x ∈ [{:.3}, {:.3}]", extent.min[0], extent.max[0]);
-    assert!(clipped > 0, "a correction that breaks the bounds is clipped and reported");
+    let clipped = out
+        .statuses
+        .iter()
+        .filter(|s| s.events & LearnerStatus::EVENT_CLIPPED != 0)
+        .count();
+    println!(
+        "clipped updates: {clipped}; set point x ∈ [{:.3}, {:.3}]",
+        extent.min[0], extent.max[0]
+    );
+    assert!(
+        clipped > 0,
+        "a correction that breaks the bounds is clipped and reported"
+    );
     assert!(extent.min[0] >= -1.2 - 1e-9 && extent.max[0] <= 5.2 + 1e-9);
     let spectrum = quad_ilc::learning::spectrum_of(&out.final_correction);
     let period = out.final_correction.period_s;

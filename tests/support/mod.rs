@@ -56,7 +56,11 @@ pub struct Guard(pub Option<Child>);
 impl Guard {
     /// Starts `cmd` with piped stdout/stderr.
     pub fn spawn(cmd: &mut Command) -> Self {
-        let child = cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("spawn");
+        let child = cmd
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn");
         Guard(Some(child))
     }
 
@@ -104,7 +108,9 @@ impl Drop for Guard {
 pub fn pids_with(needle: &str) -> Vec<u32> {
     let mut out = Vec::new();
     for entry in std::fs::read_dir("/proc").expect("/proc").flatten() {
-        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
         if pid == std::process::id() {
             continue;
         }
@@ -141,14 +147,21 @@ pub fn iceoryx_files(prefix: &str) -> Vec<PathBuf> {
 }
 
 fn walk(dir: &Path, needle: &str, out: &mut Vec<PathBuf>) {
-    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
     for e in entries.flatten() {
         let p = e.path();
         if p.is_dir() {
             walk(&p, needle, out);
         } else if let Ok(text) = std::fs::read(&p) {
-            let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            if name.contains(needle) || (text.len() < 65536 && String::from_utf8_lossy(&text).contains(needle)) {
+            let name = p
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            if name.contains(needle)
+                || (text.len() < 65536 && String::from_utf8_lossy(&text).contains(needle))
+            {
                 out.push(p);
             }
         }

@@ -11,8 +11,8 @@ use clap::Parser;
 use quad_ilc::config::{ClockMode, Config};
 use quad_ilc::experiment::ControllerStage;
 use quad_ilc::maneuver::FigureEight;
-use quad_ilc::msg::{self, 
-    Command, Correction, LearnerStatus, PeriodBoundary, SetpointSample, StateEstimate,
+use quad_ilc::msg::{
+    self, Command, Correction, LearnerStatus, PeriodBoundary, SetpointSample, StateEstimate,
 };
 use quad_ilc_service::{
     open_transport, secs, service_main, topic_options, topics, wait_for_subscribers, CommonArgs,
@@ -49,8 +49,16 @@ fn drain_corrections(
     corrections: &Subscriber<Correction>,
 ) -> anyhow::Result<()> {
     while let Some(c) = corrections.try_recv()? {
-        let finite = c.coefficients_re.iter().chain(c.coefficients_im.iter()).all(|k| quad_ilc::msg::all_finite(k));
-        if c.harmonics as usize > quad_ilc::msg::MAX_HARMONICS || !c.lambda.is_finite() || c.lambda <= 0.0 || !finite {
+        let finite = c
+            .coefficients_re
+            .iter()
+            .chain(c.coefficients_im.iter())
+            .all(|k| quad_ilc::msg::all_finite(k));
+        if c.harmonics as usize > quad_ilc::msg::MAX_HARMONICS
+            || !c.lambda.is_finite()
+            || c.lambda <= 0.0
+            || !finite
+        {
             tracing::warn!(iteration = c.iteration, "rejected a malformed correction");
             continue;
         }
@@ -78,7 +86,8 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
     let setpoints =
         transport.publisher::<SetpointSample>(topics::SETPOINT, opts(topics::SETPOINT))?;
     let periods = transport.publisher::<PeriodBoundary>(topics::PERIOD, opts(topics::PERIOD))?;
-    let active = transport.publisher::<Correction>(topics::ACTIVE_CORRECTION, opts(topics::ACTIVE_CORRECTION))?;
+    let active = transport
+        .publisher::<Correction>(topics::ACTIVE_CORRECTION, opts(topics::ACTIVE_CORRECTION))?;
     let estimates =
         transport.subscriber::<StateEstimate>(topics::ESTIMATE, opts(topics::ESTIMATE))?;
     let corrections =
@@ -118,10 +127,17 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
         while let Some(est) = estimates.try_recv()? {
             let received = mono_ns();
             stale_reported = false;
-            if !(msg::all_finite(&est.position) && msg::all_finite(&est.velocity) && msg::all_finite(&est.attitude)) {
+            if !(msg::all_finite(&est.position)
+                && msg::all_finite(&est.velocity)
+                && msg::all_finite(&est.attitude))
+            {
                 // The stage falls back on such an estimate; count and report it.
                 rejected += 1;
-                tracing::warn!(tick = est.header.tick, rejected, "estimate with non-finite values: flying the fallback");
+                tracing::warn!(
+                    tick = est.header.tick,
+                    rejected,
+                    "estimate with non-finite values: flying the fallback"
+                );
             }
             let at_boundary = stage.begin_tick(&est);
             if let Some(boundary) = at_boundary {

@@ -68,7 +68,8 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
         transport.subscriber::<SetpointSample>(topics::SETPOINT, opts(topics::SETPOINT))?;
     let periods = transport.subscriber::<PeriodBoundary>(topics::PERIOD, opts(topics::PERIOD))?;
     // The controller's correction in force: a restarted learner resumes from it.
-    let active = transport.subscriber::<Correction>(topics::ACTIVE_CORRECTION, opts(topics::ACTIVE_CORRECTION))?;
+    let active = transport
+        .subscriber::<Correction>(topics::ACTIVE_CORRECTION, opts(topics::ACTIVE_CORRECTION))?;
     wait_for_subscribers(
         &[(&corrections, 1), (&statuses, 1)],
         secs(args.common.connect_timeout_s),
@@ -87,7 +88,11 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
         }
         while let Some(c) = active.try_recv()? {
             if learner.resume(&c) {
-                tracing::warn!(iteration = c.iteration, lambda = c.lambda, "resumed from the correction the controller is flying");
+                tracing::warn!(
+                    iteration = c.iteration,
+                    lambda = c.lambda,
+                    "resumed from the correction the controller is flying"
+                );
             }
         }
         drain(&mut learner, &setpoints)?;

@@ -134,12 +134,19 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
                         return Ok(());
                     }
                 };
-                if cmd.thrust_mps2.is_finite() && msg::all_finite(&cmd.body_rates) && msg::all_finite(&cmd.setpoint_position) {
+                if cmd.thrust_mps2.is_finite()
+                    && msg::all_finite(&cmd.body_rates)
+                    && msg::all_finite(&cmd.setpoint_position)
+                {
                     plant.apply(&cmd);
                 } else {
                     rejected += 1;
                     tracing::warn!(tick, rejected, "rejected a command with non-finite values; flying the failsafe for this tick");
-                    plant.apply(&failsafe_command(&failsafe_law, &state, &msg::vec3(state.position)));
+                    plant.apply(&failsafe_command(
+                        &failsafe_law,
+                        &state,
+                        &msg::vec3(state.position),
+                    ));
                 }
             }
             Some(key) => {
@@ -160,7 +167,11 @@ fn run(cfg: &Config, transport: &Transport, args: &Args) -> anyhow::Result<()> {
                             plant.apply(&c);
                         } else {
                             rejected += 1;
-                            tracing::warn!(tick, rejected, "rejected a command with non-finite values");
+                            tracing::warn!(
+                                tick,
+                                rejected,
+                                "rejected a command with non-finite values"
+                            );
                         }
                     }
                     if wake.ticked(key) {

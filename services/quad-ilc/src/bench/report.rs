@@ -9,7 +9,7 @@
 //! …every field of a run (below), for the first strategy…,
 //! runs: [ run, … ]   one per strategy, in order
 //!
-//! run = strategy, spin_us, spin_processes,
+//! run = strategy, spin_us, spin_processes, pinned (--pin),
 //!       samples, lost, expected, skipped_ticks   commands received / missing / ticks
 //!                                             run in the window / ticks the vehicle never ran
 //!       end_to_end_us, hops [ {name, kind, from, to, in_end_to_end, lost, …stats} ],
@@ -20,7 +20,8 @@
 //!       udp_jitter_us,
 //!       udp_cpu_time_s, udp_cpu_percent,
 //!       ipc_floor_us (one way, back to back), ipc_floor_rtt_us,
-//!       ipc_paced_us (one way, one ping per period), ipc_paced_rtt_us, ipc_samples, ipc_lost
+//!       ipc_paced_us (one way, one ping per period), ipc_paced_rtt_us, ipc_samples, ipc_lost,
+//!       ipc_pinned (ping and pong on cores 0 and 1: always with spin)
 //! ```
 
 use super::analysis::{ChainResult, HopKind};
@@ -54,6 +55,7 @@ struct RunJson {
     strategy: &'static str,
     spin_us: u64,
     spin_processes: Vec<String>,
+    pinned: bool,
     samples: u64,
     lost: u64,
     expected: u64,
@@ -80,6 +82,7 @@ struct RunJson {
     ipc_paced_rtt_us: Stats,
     ipc_samples: u64,
     ipc_lost: u64,
+    ipc_pinned: bool,
 }
 
 #[derive(Debug, Serialize)]
@@ -135,6 +138,7 @@ fn run_json(plan: &Plan, r: &StrategyResult) -> RunJson {
         } else {
             Vec::new()
         },
+        pinned: plan.pin,
         samples: r.pipeline.samples,
         lost: r.pipeline.lost,
         expected: r.pipeline.expected,
@@ -161,6 +165,7 @@ fn run_json(plan: &Plan, r: &StrategyResult) -> RunJson {
         ipc_paced_rtt_us: r.ipc.paced_rtt.stats_us(),
         ipc_samples: r.ipc.sent,
         ipc_lost: r.ipc.lost,
+        ipc_pinned: r.ipc.pinned,
     }
 }
 
@@ -258,7 +263,12 @@ pub fn print_table(plan: &Plan, machine: &Machine, results: &[StrategyResult]) {
         } else {
             String::new()
         };
-        println!("strategy {}{spin}", r.strategy.name());
+        let pinned = match (plan.pin, r.ipc.pinned) {
+            (true, _) => ", processes pinned along the chain",
+            (false, true) => ", ping-pong pinned to cores 0/1",
+            (false, false) => "",
+        };
+        println!("strategy {}{spin}{pinned}", r.strategy.name());
         println!(
             "  {:<34} {:>8} {:>6} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
             "latency (µs)", "samples", "lost", "min", "p50", "p90", "p99", "p99.9", "max"

@@ -146,7 +146,7 @@ pub fn report(
         s,
         "| iterations (updates of eq. 19) | {updates} | {} |",
         if cfg.experiment.schedule == ScheduleKind::Ramp {
-            "56"
+            "8 per speed"
         } else {
             p(paper::FIXED_ITERATIONS)
         }
