@@ -146,12 +146,21 @@ pub fn run(args: Args) -> ExitCode {
         eprintln!("error: {e:#}");
         return ExitCode::FAILURE;
     }
+    // A closed stdout (e.g. piped into `head`) ends the listing, not the run:
+    // every file is already written.
+    let mut stdout = std::io::stdout().lock();
     for r in &out.records {
+        use std::io::Write;
         let max = r.coefficient_norms_m.iter().cloned().fold(0.0, f64::max);
-        println!(
+        if writeln!(
+            stdout,
             "iteration {:3}  λ {:.2}  T {:.3} s  γ {:.3}  max|E| {:8.4} m  peak {:8.4} m  rms {:8.4} m",
             r.index, r.lambda, r.period_s, r.step_size, max, r.peak_error_m, r.rms_error_m
-        );
+        )
+        .is_err()
+        {
+            break;
+        }
     }
     eprintln!(
         "outputs in {}: summary.json, report.md, corrections.toml, recording.mcap, csv/, figures/",
