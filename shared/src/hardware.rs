@@ -42,8 +42,7 @@ pub struct MavlinkConfig {
     /// Connection string as the `mavlink` crate takes it: `udpin:ADDR:PORT`
     /// (listen; replies go to the last sender), `udpout:ADDR:PORT`,
     /// `udpbcast:ADDR:PORT`, `tcpin:`/`tcpout:ADDR:PORT`, or `serial:DEVICE:BAUD`
-    /// (only with the bridge's `serial` cargo feature). PX4's onboard link sends
-    /// to UDP 14540 by default.
+    /// (e.g. `serial:/dev/ttyACM0:921600`). PX4's onboard link sends to UDP 14540 by default.
     pub connection: String,
     /// MAVLink system id of the vehicle; messages from any other system are ignored. 1–255.
     pub target_system_id: u8,

@@ -42,11 +42,6 @@ impl Link {
     /// Opens `url` (`udpin:`, `udpout:`, `udpbcast:`, `tcpin:`, `tcpout:`, `serial:`)
     /// and starts the receiver thread.
     pub fn open(url: &str) -> anyhow::Result<Link> {
-        if url.starts_with("serial:") && !cfg!(feature = "serial") {
-            anyhow::bail!(
-                "serial connections need the bridge built with `--features serial` (which needs libudev-dev): {url}"
-            );
-        }
         let mut conn: Conn = mavlink::connect::<MavMessage>(url)
             .with_context(|| format!("cannot open the MAVLink connection {url}"))?;
         conn.set_allow_recv_any_version(true);

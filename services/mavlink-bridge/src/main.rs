@@ -255,7 +255,7 @@ fn run(cfg: &Config, args: &Args) -> anyhow::Result<()> {
         if wake.shutdown() {
             bridge.shutdown(t);
             flush(&mut bridge, &mut link);
-            publish_status(&link_pub, bridge.link_status(t))?;
+            final_status(&link_pub, &mut bridge, t)?;
             return Ok(());
         }
         while let Some(r) = link.try_recv() {
@@ -270,7 +270,7 @@ fn run(cfg: &Config, args: &Args) -> anyhow::Result<()> {
                     tracing::error!("the MAVLink connection closed: {why}");
                     bridge.shutdown(t);
                     flush(&mut bridge, &mut link);
-                    publish_status(&link_pub, bridge.link_status(t))?;
+                    final_status(&link_pub, &mut bridge, t)?;
                     return Err(LinkLost.into());
                 }
             }
@@ -336,10 +336,11 @@ fn run(cfg: &Config, args: &Args) -> anyhow::Result<()> {
         }
         if phase == Phase::LinkLost {
             flush(&mut bridge, &mut link);
+            final_status(&link_pub, &mut bridge, t)?;
             return Err(LinkLost.into());
         }
         if pattern_done && (bridge.failsafe_settled() || phase == Phase::Idle) {
-            publish_status(&link_pub, bridge.link_status(t))?;
+            final_status(&link_pub, &mut bridge, t)?;
             tracing::info!(
                 setpoints = bridge.setpoints_sent,
                 "test pattern finished and the safe mode was commanded"
@@ -354,6 +355,14 @@ fn flush(bridge: &mut Bridge, link: &mut Link) {
     for message in bridge.take_outbox() {
         link.send(&header, &message);
     }
+}
+
+/// The last status sample; then a short pause, because a sample whose
+/// publisher is gone before the subscriber reads it is lost with its segment.
+fn final_status(out: &Publisher<VehicleLink>, bridge: &mut Bridge, t: f64) -> anyhow::Result<()> {
+    publish_status(out, bridge.link_status(t))?;
+    std::thread::sleep(Duration::from_millis(100));
+    Ok(())
 }
 
 fn publish_status(out: &Publisher<VehicleLink>, mut status: VehicleLink) -> anyhow::Result<()> {

@@ -304,7 +304,7 @@ fn write_config(base: Option<&Path>, rate: f64, path: &Path) -> anyhow::Result<(
 
 fn bench(args: &Args) -> anyhow::Result<()> {
     let plan = plan(args)?;
-    let machine = machine::Machine::detect();
+    let mut machine = machine::Machine::detect();
     eprintln!(
         "quad-ilc bench: {} Hz, {} s per series, strategies {}; {} ({} cores, load {:.2}); output in {}",
         plan.rate_hz,
@@ -351,6 +351,7 @@ fn bench(args: &Args) -> anyhow::Result<()> {
             ipc,
         });
     }
+    machine.loadavg_at_end = machine::loadavg();
     report::print_table(&plan, &machine, &results);
     let json = report::write_json(&plan, &machine, &results)?;
     let plots = report::write_plots(&plan, &machine, &results)?;

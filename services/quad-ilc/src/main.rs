@@ -4,8 +4,8 @@ mod cmd_bench;
 mod cmd_launch;
 mod cmd_maneuver;
 mod cmd_simulate;
-mod report;
 mod plot;
+mod report;
 mod supervisor;
 
 use clap::{Parser, Subcommand};

@@ -17,6 +17,8 @@ pub struct Machine {
     /// 1, 5 and 15 minute load averages when the benchmark started: other
     /// work on the machine competes for the same cores.
     pub loadavg_at_start: [f64; 3],
+    /// The same when it ended.
+    pub loadavg_at_end: [f64; 3],
 }
 
 impl Machine {
@@ -31,13 +33,7 @@ impl Machine {
             })
             .unwrap_or_else(|| "unknown".into());
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let mut loadavg_at_start = [0.0; 3];
-        for (slot, value) in loadavg_at_start
-            .iter_mut()
-            .zip(read("/proc/loadavg").split_whitespace())
-        {
-            *slot = value.parse().unwrap_or(0.0);
-        }
+        let loadavg_at_start = loadavg();
         Self {
             cpu_model,
             cores,
@@ -46,8 +42,18 @@ impl Machine {
                 .trim()
                 .to_string(),
             loadavg_at_start,
+            loadavg_at_end: loadavg_at_start,
         }
     }
+}
+
+/// 1, 5 and 15 minute load averages.
+pub fn loadavg() -> [f64; 3] {
+    let mut out = [0.0; 3];
+    for (slot, value) in out.iter_mut().zip(read("/proc/loadavg").split_whitespace()) {
+        *slot = value.parse().unwrap_or(0.0);
+    }
+    out
 }
 
 fn read(path: &str) -> String {

@@ -4,7 +4,8 @@
 //! `{count, min, p50, p90, p99, p999, max, mean}`):
 //!
 //! ```text
-//! schema_version, tool, machine {cpu_model, cores, kernel, clocksource, loadavg_at_start},
+//! schema_version, tool,
+//! machine {cpu_model, cores, kernel, clocksource, loadavg_at_start, loadavg_at_end},
 //! rate_hz, period_us, duration_s, warmup_s, strategies [..],
 //! …every field of a run (below), for the first strategy…,
 //! runs: [ run, … ]   one per strategy, in order
@@ -243,14 +244,15 @@ pub fn print_table(plan: &Plan, machine: &Machine, results: &[StrategyResult]) {
     let window = plan.duration.as_secs_f64();
     println!();
     println!(
-        "quad-ilc bench — {} Hz ({:.0} µs period), {} s per series — {}, {} cores, kernel {}, load at start {:.2}",
+        "quad-ilc bench — {} Hz ({:.0} µs period), {} s per series — {}, {} cores, kernel {}, load {:.2} at start, {:.2} at end",
         plan.rate_hz,
         1e6 / plan.rate_hz,
         window,
         machine.cpu_model,
         machine.cores,
         machine.kernel,
-        machine.loadavg_at_start[0]
+        machine.loadavg_at_start[0],
+        machine.loadavg_at_end[0]
     );
     for r in results {
         println!();

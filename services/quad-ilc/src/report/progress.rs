@@ -33,7 +33,7 @@ impl Progress {
             let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
             bar.set_style(
                 ProgressStyle::with_template(
-                    "{spinner} iteration {pos:>3}/{len} [{bar:30}] {msg}  ({elapsed})",
+                    "{spinner} iteration {pos}/{len} [{bar:16}] {wide_msg} {elapsed}",
                 )
                 .unwrap_or_else(|_| ProgressStyle::default_bar())
                 .progress_chars("=> "),
@@ -58,16 +58,20 @@ impl Progress {
         if s.events & LearnerStatus::EVENT_MEASURED != 0 {
             let n = (s.harmonics as usize).min(quad_ilc::msg::MAX_HARMONICS);
             let max = max_norm(&s.coefficient_norms[..=n]);
-            let text = format!(
-                "λ {:.2}  max|E| {:8.4} m  peak {:8.4} m",
-                s.lambda, max, s.peak_error_m
-            );
             match &self.bar {
                 Some(bar) => {
                     bar.set_position(s.iteration + 1);
-                    bar.set_message(text);
+                    bar.set_message(format!(
+                        "λ {:.2}  max|E| {:.2} cm  peak {:.2} cm",
+                        s.lambda,
+                        100.0 * max,
+                        100.0 * s.peak_error_m
+                    ));
                 }
-                None => eprintln!("iteration {:3}  {text}", s.iteration),
+                None => eprintln!(
+                    "iteration {:3}  λ {:.2}  max|E| {:8.4} m  peak {:8.4} m",
+                    s.iteration, s.lambda, max, s.peak_error_m
+                ),
             }
         }
         if s.events & LearnerStatus::EVENT_DISCARDED != 0 {
