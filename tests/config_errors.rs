@@ -120,3 +120,38 @@ fn every_launch_config_in_the_repository_is_valid() {
     }
     assert!(n >= 3);
 }
+
+#[test]
+fn a_corrupted_corrections_file_is_one_line_and_exit_2() {
+    let (_, dir) = support::unique("badcorr");
+    let cfg = support::write_config(&dir, "ok.toml", "[experiment]\niterations = 1\n");
+    for (name, text) in [
+        ("garbage.toml", "this is not toml {{{"),
+        (
+            "truncated.toml",
+            "format = \"quad-ilc corrections\"\nversion = 1\niteration = 3\n",
+        ),
+        (
+            "nan.toml",
+            "format = \"quad-ilc corrections\"\nversion = 1\nlambda = nan\n",
+        ),
+    ] {
+        let bad = support::write_config(&dir, name, text);
+        let out = dir.join("out");
+        let (code, stderr) = run(&[
+            "simulate",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--corrections",
+            bad.to_str().unwrap(),
+        ]);
+        assert_eq!(code, Some(2), "{name}: {stderr}");
+        assert_eq!(stderr.lines().count(), 1, "{name}: {stderr}");
+        assert!(
+            stderr.contains(name) && !stderr.contains("panicked"),
+            "{name}: {stderr}"
+        );
+    }
+}
