@@ -9,6 +9,7 @@ use crate::dynamics::{PlantConfig, PlantModel};
 use crate::hardware::{MavlinkConfig, NatNetConfig};
 use crate::learning::{LearningConfig, Level, SafetyConfig, Schedule};
 use crate::maneuver::FigureEightParams;
+use crate::mission::MissionConfig;
 use crate::mocap::MocapConfig;
 use crate::observer::ObserverConfig;
 use serde::{Deserialize, Serialize};
@@ -238,6 +239,8 @@ pub struct Config {
     pub mavlink: MavlinkConfig,
     /// The NatNet motion-capture source (`launch.mocap_source = "natnet"`).
     pub natnet: NatNetConfig,
+    /// The flight phases: take-off, hover, entry, exit, landing, abort.
+    pub mission: MissionConfig,
 }
 
 impl Config {
@@ -282,6 +285,7 @@ impl Config {
         self.safety.validate()?;
         self.mavlink.validate()?;
         self.natnet.validate()?;
+        self.mission.validate()?;
         check_range(
             "launch.max_duration_s",
             self.launch.max_duration_s,

@@ -360,6 +360,9 @@ struct HeldCommand {
     setpoint_time: f64,
 }
 
+/// Height of the floor of the flight arena in the world (motion-capture) frame, m.
+pub const GROUND_Z: f64 = 0.0;
+
 /// The simulated vehicle.
 #[derive(Debug, Clone)]
 pub struct Plant {
@@ -406,6 +409,28 @@ impl Plant {
             active,
             seq: 0,
         }
+    }
+
+    /// A vehicle standing on the floor at `position` (its `z` is taken as the
+    /// floor, normally 0), level, motors at idle, at time 0: the start of a
+    /// flight mission.
+    pub fn landed(cfg: PlantConfig, axes: [AxisDynamics; 3], position: Vec3) -> Self {
+        let mut plant = Self::new(
+            cfg,
+            axes,
+            Vec3::new(position.x, position.y, GROUND_Z),
+            Vec3::zeros(),
+        );
+        let idle = plant.cfg.thrust_min_mps2;
+        plant.state.thrust = idle;
+        plant.state.rotor = (idle / plant.cfg.thrust_max_mps2).sqrt();
+        plant.active.thrust = idle;
+        plant
+    }
+
+    /// True while the vehicle rests on the floor.
+    pub fn on_ground(&self) -> bool {
+        self.state.p.z <= GROUND_Z && self.state.v == Vec3::zeros()
     }
 
     /// The configuration.
@@ -505,6 +530,7 @@ impl Plant {
     }
 
     fn integrate(&mut self, t: f64, h: f64) {
+        let before = self.state.p;
         match self.cfg.model {
             PlantModel::Full => {
                 let s = self.state;
@@ -531,6 +557,30 @@ impl Plant {
             }
             PlantModel::Nominal => self.integrate_nominal(t, h),
         }
+        self.touch_ground(before);
+    }
+
+    /// The floor: a rigid plane at [`GROUND_Z`]. Contact is inelastic and the
+    /// landing gear's friction and footprint hold the vehicle: once it is pushed
+    /// into the floor it stands still and level (its heading kept), until the
+    /// thrust lifts it off again (the next step's upward acceleration). `before`
+    /// is the position at the start of the step: a vehicle held by the floor
+    /// does not slide.
+    fn touch_ground(&mut self, before: Vec3) {
+        let s = &mut self.state;
+        if s.p.z > GROUND_Z {
+            return;
+        }
+        s.p.z = GROUND_Z;
+        if s.v.z > 0.0 {
+            return;
+        }
+        s.v = Vec3::zeros();
+        s.p = Vec3::new(before.x, before.y, GROUND_Z);
+        let (w, x, y, z) = (s.q[0], s.q[1], s.q[2], s.q[3]);
+        let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        s.q = nalgebra::Vector4::new((0.5 * yaw).cos(), 0.0, 0.0, (0.5 * yaw).sin());
+        s.rates = Vec3::zeros();
     }
 
     /// Without a lag the actual input is the command itself.
@@ -714,6 +764,33 @@ impl Plant {
 mod tests {
     use super::*;
 
+    /// Far above the floor.
+    const AIR: Vec3 = Vec3::new(0.0, 0.0, 100.0);
+
+    #[test]
+    fn the_floor_holds_a_landed_vehicle_until_the_thrust_lifts_it() {
+        for profile in [Profile::Ideal, Profile::Paper] {
+            let cfg = PlantConfig::profile(profile);
+            let mut p = Plant::landed(cfg, axes(), Vec3::new(1.0, 2.0, 0.3));
+            assert!(p.on_ground() && p.position() == Vec3::new(1.0, 2.0, GROUND_Z));
+            // Idle thrust and a roll command: it stays where it stands, level.
+            p.apply(&cmd(0.0, [2.0, 0.0, 0.0]));
+            p.advance(1.0);
+            assert!(p.on_ground(), "{profile:?}");
+            assert_eq!(p.position(), Vec3::new(1.0, 2.0, GROUND_Z));
+            assert!(p.attitude().angle() < 1e-12);
+            // Full thrust lifts it off.
+            p.apply(&cmd(19.0, [0.0; 3]));
+            p.advance(1.0);
+            assert!(!p.on_ground() && p.position().z > 0.5, "{profile:?}");
+            // Idle again: it falls back and comes to rest on the floor.
+            p.apply(&cmd(0.0, [0.0; 3]));
+            p.advance(3.0);
+            assert!(p.on_ground(), "{profile:?}");
+            assert_eq!(p.state_sample(0, 0.0).velocity, [0.0; 3]);
+        }
+    }
+
     fn ideal() -> PlantConfig {
         PlantConfig {
             thrust_lag_s: 0.0,
@@ -763,7 +840,7 @@ mod tests {
     #[test]
     fn body_rate_rotates_as_eq2() {
         // ω_x = 0.5 rad/s for 1 s: rotation by 0.5 rad about x.
-        let mut p = Plant::new(ideal(), axes(), Vec3::zeros(), Vec3::zeros());
+        let mut p = Plant::new(ideal(), axes(), AIR, Vec3::zeros());
         p.apply(&cmd(GRAVITY, [0.5, 0.0, 0.0]));
         p.advance(1.0);
         let expected = Quat::from_axis_angle(&Vec3::x_axis(), 0.5);
@@ -814,7 +891,7 @@ mod tests {
             drag_horizontal_per_s: 0.4,
             ..ideal()
         };
-        let mut p = Plant::new(cfg, axes(), Vec3::zeros(), Vec3::new(1.0, 0.0, 0.0));
+        let mut p = Plant::new(cfg, axes(), AIR, Vec3::new(1.0, 0.0, 0.0));
         p.apply(&cmd(GRAVITY, [0.0; 3]));
         p.advance(1.0);
         let v = p.state_sample(0, 0.0).velocity[0];
@@ -828,9 +905,9 @@ mod tests {
             model: PlantModel::Nominal,
             ..ideal()
         };
-        let mut p = Plant::new(cfg, axes(), Vec3::zeros(), Vec3::zeros());
+        let mut p = Plant::new(cfg, axes(), AIR, Vec3::zeros());
         let mut c = cmd(GRAVITY, [0.0; 3]);
-        c.setpoint_position = [1.0, 0.0, 0.0];
+        c.setpoint_position = [1.0, 0.0, AIR.z];
         p.apply(&c);
         p.advance(1.0);
         // Closed form for the underdamped step response.
@@ -914,7 +991,7 @@ mod tests {
                 gust_vertical_std_mps: 0.0,
                 ..PlantConfig::profile(Profile::Paper)
             };
-            let mut p = Plant::new(cfg, axes(), Vec3::zeros(), Vec3::new(3.0, 0.0, 0.0));
+            let mut p = Plant::new(cfg, axes(), AIR, Vec3::new(3.0, 0.0, 0.0));
             for k in 0..400 {
                 let t = k as f64 * 0.005;
                 p.apply(&cmd(GRAVITY + 3.0 * t.sin(), [0.5 * t.cos(), 0.3, 0.1]));

@@ -15,11 +15,15 @@
 use crate::config::Config;
 use crate::control::{ControlOutput, ControllerConfig, PositionController};
 use crate::dynamics::{Plant, PlantModel};
-use crate::fourier::Spectrum;
 use crate::learning::{spectrum_of, IterationRecord, Learner};
 use crate::maneuver::{FigureEight, ManeuverError};
 use crate::math::Mat3;
 use crate::math::{Vec3, GRAVITY};
+use crate::mission::warp::RampCheck;
+use crate::mission::{
+    CorrectionUpdate, Mission, MissionError, MissionInput, MissionOutput, OperatorCommand, Outcome,
+    Phase, Transition,
+};
 use crate::mocap::MocapSim;
 use crate::msg::Event;
 use crate::msg::{
@@ -28,7 +32,6 @@ use crate::msg::{
 };
 use crate::observer::Observer;
 use crate::validate::ConfigError;
-use std::f64::consts::PI;
 use thiserror::Error;
 
 /// Why an experiment could not run.
@@ -43,6 +46,9 @@ pub enum ExperimentError {
     /// A corrections file does not fit this experiment.
     #[error("corrections: {0}")]
     Corrections(String),
+    /// The mission cannot be planned.
+    #[error(transparent)]
+    Mission(#[from] MissionError),
 }
 
 /// Time of control tick `tick`, s. Computed from the tick, never accumulated.
@@ -50,20 +56,26 @@ pub fn tick_time(tick: u64, control_rate_hz: f64) -> f64 {
     tick as f64 / control_rate_hz
 }
 
-/// The controller process's logic: set point p̂(t) = p*(λt) + p̄(t), the feedback
-/// law (5)–(9), the period bookkeeping and the switch of corrections at period boundaries.
+/// The controller process's logic: the flight [`Mission`] (take-off, hover,
+/// entry, learning, exit, landing, abort), the feedback law (5)–(9) on its set
+/// point — during learning p̂(t) = p*(λt) + p̄(t) — and the hand-over of the
+/// learner's corrections, blended in over the settle periods.
 #[derive(Debug, Clone)]
 pub struct ControllerStage {
     law: PositionController,
-    maneuver: FigureEight,
+    mission: Mission,
     nominal_period: f64,
-    correction: Spectrum,
-    correction_iteration: u64,
-    lambda: f64,
-    period_index: u64,
-    period_start: f64,
+    settle_periods: u32,
+    /// The mission's output of the tick begun, until it is finished.
+    out: Option<MissionOutput>,
+    /// The transition of the last tick, if any.
+    transition: Option<Transition>,
+    learning_finished: bool,
+    operator: OperatorCommand,
+    vehicle: VehicleReport,
+    /// Corrections for a later period than the one in progress.
     pending: Vec<Correction>,
-    boundary_pending: Option<f64>,
+    last_period: u64,
     estimate: StateEstimate,
     hold_position: Option<Vec3>,
     safety: crate::learning::SafetyConfig,
@@ -73,27 +85,58 @@ pub struct ControllerStage {
     sent: std::collections::VecDeque<(f64, f64, Vec3)>,
 }
 
-impl ControllerStage {
-    /// The controller for `cfg`, flying `maneuver` from period 0 at the first λ of the schedule.
-    pub fn new(cfg: &Config, maneuver: FigureEight) -> Self {
-        let schedule = cfg.experiment.schedule();
+/// What the vehicle reports of itself (hardware; in simulation: healthy).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct VehicleReport {
+    /// The link to the vehicle is healthy.
+    pub link_healthy: bool,
+    /// The vehicle is armed.
+    pub armed: bool,
+    /// The vehicle is in OFFBOARD mode.
+    pub offboard: bool,
+}
+
+impl Default for VehicleReport {
+    fn default() -> Self {
         Self {
-            law: PositionController::new(cfg.controller.clone()),
-            nominal_period: maneuver.period(),
+            link_healthy: true,
+            armed: false,
+            offboard: false,
+        }
+    }
+}
+
+impl ControllerStage {
+    /// The controller for `cfg`, flying the mission of `maneuver` at the first λ
+    /// of the schedule; the vehicle is on the ground in preflight.
+    pub fn new(cfg: &Config, maneuver: FigureEight) -> Result<Self, ExperimentError> {
+        let schedule = cfg.experiment.schedule();
+        let nominal_period = maneuver.period();
+        let mission = Mission::new(
+            cfg.mission.clone(),
+            &cfg.safety,
             maneuver,
-            correction: Spectrum::zeros(cfg.learning.harmonics),
-            correction_iteration: 0,
-            lambda: schedule.levels[0].lambda,
-            period_index: 0,
-            period_start: 0.0,
+            schedule.levels[0].lambda,
+            None,
+        )?;
+        Ok(Self {
+            law: PositionController::new(cfg.controller.clone()),
+            mission,
+            nominal_period,
+            settle_periods: cfg.learning.settle_periods,
+            out: None,
+            transition: None,
+            learning_finished: false,
+            operator: OperatorCommand::None,
+            vehicle: VehicleReport::default(),
             pending: Vec::new(),
-            boundary_pending: None,
+            last_period: 0,
             estimate: StateEstimate::default(),
             hold_position: None,
             safety: cfg.safety.clone(),
             seq: 0,
             sent: std::collections::VecDeque::new(),
-        }
+        })
     }
 
     /// The estimate `d` s ahead: the commands sent in the last `d` act during the
@@ -121,102 +164,159 @@ impl ControllerStage {
         (p, v, *q.to_rotation_matrix().matrix())
     }
 
-    /// Starts from a learnt correction instead of p̄ = 0; it counts as iteration 0.
-    pub fn start_from(&mut self, c: &Correction) {
-        self.correction = spectrum_of(c);
-        self.lambda = c.lambda;
-        self.correction_iteration = 0;
+    /// Starts from a learnt correction instead of p̄ = 0 (it fades in with the
+    /// entry); it counts as iteration 0. Call before the first tick.
+    pub fn start_from(&mut self, c: &Correction) -> Result<(), ExperimentError> {
+        let update = CorrectionUpdate {
+            spectrum: spectrum_of(c),
+            iteration: 0,
+            lambda: c.lambda,
+        };
+        self.mission
+            .apply_update(self.estimate.header.time_s, update, self.settle_periods)?;
+        Ok(())
     }
 
-    /// The correction in force, as a sample (applying from the current period).
+    /// The mission.
+    pub fn mission(&self) -> &Mission {
+        &self.mission
+    }
+
+    /// The transition of the last tick begun, if any.
+    pub fn transition(&self) -> Option<Transition> {
+        self.transition
+    }
+
+    /// The operator's command, taken at the next tick.
+    pub fn operator(&mut self, command: OperatorCommand) {
+        if command != OperatorCommand::None {
+            self.operator = command;
+        }
+    }
+
+    /// What the vehicle reports of itself, from the next tick on.
+    pub fn vehicle(&mut self, report: VehicleReport) {
+        self.vehicle = report;
+    }
+
+    /// Takes the learner's verdict on a period: its end of the schedule.
+    pub fn on_status(&mut self, status: &LearnerStatus) {
+        if status.has(Event::Finished) {
+            self.learning_finished = true;
+        }
+    }
+
+    /// The correction in force (or being blended in), as a sample applying from
+    /// the current learning period.
     pub fn active_correction(&self) -> Correction {
         crate::learning::correction_sample(
-            &self.correction,
-            self.correction_iteration,
-            self.period_index,
-            self.lambda,
+            self.mission.corrections().target(),
+            self.mission.correction_iteration(),
+            self.last_period,
+            self.mission.lambda(),
             self.nominal_period,
         )
     }
 
-    /// Duration of the current period T/λ, s.
-    pub fn period_duration(&self) -> f64 {
-        self.nominal_period / self.lambda
+    /// Accepts the learner's correction: it applies from the learning period in
+    /// progress at the tick last begun (blended in within the settle periods),
+    /// or, if it names a later period, from that period's boundary. A correction
+    /// that comes too late for its settle window, or outside learning, is
+    /// refused with the reason.
+    pub fn install(&mut self, c: &Correction) -> Result<Option<RampCheck>, MissionError> {
+        if c.apply_from_period > self.last_period {
+            self.pending.push(*c);
+            return Ok(None);
+        }
+        self.hand_over(c)
     }
 
-    /// Accepts a correction; it applies from the first period boundary at or after
-    /// its `apply_from_period`.
-    pub fn install(&mut self, c: &Correction) {
-        self.pending.push(*c);
+    fn hand_over(&mut self, c: &Correction) -> Result<Option<RampCheck>, MissionError> {
+        let update = CorrectionUpdate {
+            spectrum: spectrum_of(c),
+            iteration: c.iteration,
+            lambda: c.lambda,
+        };
+        self.mission
+            .apply_update(self.estimate.header.time_s, update, self.settle_periods)
     }
 
-    /// First half of a tick: takes the estimate and reports the period boundary
-    /// this tick crosses, if any. In lockstep the learner's verdict for it must be
-    /// installed before [`ControllerStage::finish_tick`].
+    /// First half of a tick: takes the estimate, steps the mission and reports
+    /// the learning period boundary this tick crosses, if any. In lockstep the
+    /// learner's verdict for it must be taken ([`ControllerStage::on_status`],
+    /// [`ControllerStage::install`]) before [`ControllerStage::finish_tick`].
     pub fn begin_tick(&mut self, est: &StateEstimate) -> Option<PeriodBoundary> {
         self.estimate = *est;
-        let t = est.header.time_s;
-        let end = self.period_start + self.period_duration();
-        if t + 1e-9 >= end {
-            self.boundary_pending = Some(end);
-            let mut header = Header::new(
-                self.period_index,
-                est.header.tick,
-                t,
-                est.header.capture_time_s,
-            );
-            header.origin_mono_ns = est.header.origin_mono_ns;
-            Some(PeriodBoundary {
-                header,
-                ended_period: self.period_index,
-                boundary_time_s: end,
-            })
-        } else {
-            None
+        let input = MissionInput {
+            operator: std::mem::take(&mut self.operator),
+            learning_finished: self.learning_finished,
+            link_healthy: self.vehicle.link_healthy,
+            armed: self.vehicle.armed,
+            offboard: self.vehicle.offboard,
+            ..MissionInput::from_estimate(est)
+        };
+        let out = self.mission.step(&input);
+        self.out = Some(out);
+        self.transition = out.transition;
+        let b = out.boundary?;
+        self.last_period = b.ended_period + 1;
+        if let Some(pos) = self
+            .pending
+            .iter()
+            .rposition(|c| c.apply_from_period <= self.last_period)
+        {
+            let c = self.pending[pos];
+            self.pending.drain(..=pos);
+            // At a boundary in learning the settle window is open: accepted.
+            let _ = self.hand_over(&c);
         }
+        let mut header = Header::new(
+            b.ended_period,
+            est.header.tick,
+            est.header.time_s,
+            est.header.capture_time_s,
+        );
+        header.origin_mono_ns = est.header.origin_mono_ns;
+        Some(PeriodBoundary {
+            header,
+            ended_period: b.ended_period,
+            boundary_time_s: b.time_s,
+        })
     }
 
     /// Second half of a tick: the command and the set-point record.
     pub fn finish_tick(&mut self) -> (Command, SetpointSample) {
-        if let Some(end) = self.boundary_pending.take() {
-            self.period_index += 1;
-            self.period_start = end;
-            let next = self.period_index;
-            if let Some(pos) = self
-                .pending
-                .iter()
-                .rposition(|c| c.apply_from_period <= next)
-            {
-                let c = self.pending[pos];
-                self.pending.drain(..=pos);
-                self.correction = spectrum_of(&c);
-                self.correction_iteration = c.iteration;
-                self.lambda = c.lambda;
-            }
-        }
         let est = self.estimate;
+        let out = match self.out.take() {
+            Some(out) => out,
+            None => self.mission.step(&MissionInput::from_estimate(&est)),
+        };
         let t = est.header.time_s;
-        let t_rel = t - self.period_start;
-        let lambda = self.lambda;
-        let nominal = self.maneuver.sample_scaled(t_rel, lambda);
-        let omega0 = 2.0 * PI * lambda / self.nominal_period;
         // With latency compensation the command is for the time it acts, t + d.
         let d = self.law.config().latency_compensation_s;
         let ahead = if d > 0.0 {
-            self.maneuver.sample_scaled(t_rel + d, lambda)
+            self.mission.preview(t + d)
         } else {
-            nominal
+            out.setpoint
         };
-        let (p_bar, v_bar) = self.correction.synthesize(t_rel + d, omega0);
-        // Last line of defence: the set point never leaves the flight volume.
-        let setpoint = crate::learning::clamp_to_volume(&(ahead.position + p_bar), &self.safety);
-        let setpoint_velocity = ahead.velocity + v_bar;
+        // Last line of defence: on the maneuver the set point never leaves the
+        // flight volume (take-off and landing legs run below its floor).
+        let setpoint = if out.clock.is_some() {
+            crate::learning::clamp_to_volume(&ahead.position, &self.safety)
+        } else {
+            ahead.position
+        };
+        let setpoint_velocity = ahead.velocity;
 
         let position = msg::vec3(est.position);
         let velocity = msg::vec3(est.velocity);
         let usable = est.is_usable();
         let mut saturated = 0;
-        let (thrust, rates, fallback) = if usable {
+        let (thrust, rates, fallback) = if out.motors_idle {
+            // On the ground: motors at idle.
+            self.hold_position = None;
+            (0.0, Vec3::zeros(), 0)
+        } else if usable {
             self.hold_position = None;
             let (position, velocity, r) = if d > 0.0 {
                 self.predict(t, d, position, velocity, msg::quat(est.attitude))
@@ -271,18 +371,22 @@ impl ControllerStage {
             fallback,
             reserved: 0,
         };
+        // The record of a boundary tick carries the iteration and λ handed over at it.
+        let clock = self.mission.period_clock(t);
         let sp = SetpointSample {
             header,
-            period_index: self.period_index,
-            correction_iteration: self.correction_iteration,
-            period_start_s: self.period_start,
-            time_in_period_s: t_rel,
-            lambda,
-            nominal_position: msg::arr3(&nominal.position),
+            period_index: clock.map_or(self.last_period, |c| c.index),
+            correction_iteration: self.mission.correction_iteration(),
+            period_start_s: clock.map_or(0.0, |c| c.start_s),
+            time_in_period_s: clock.map_or(0.0, |c| c.time_in_period_s),
+            lambda: self.mission.lambda(),
+            nominal_position: msg::arr3(&out.reference.position),
             setpoint_position: msg::arr3(&setpoint),
             measured_position: est.position,
-            measured_valid: u32::from(usable && est.measurement_age_s <= 0.05),
+            measured_valid: u32::from(out.measuring && usable && est.measurement_age_s <= 0.05),
             reserved: saturated,
+            phase: out.phase.code(),
+            correction_weight: out.correction_weight as f32,
         };
         (cmd, sp)
     }
@@ -338,6 +442,8 @@ pub trait Monitor {
     fn on_status(&mut self, _status: &LearnerStatus) {}
     /// Called for every correction the learner publishes.
     fn on_correction(&mut self, _correction: &Correction) {}
+    /// Called at every change of flight phase, before the tick's record.
+    fn on_transition(&mut self, _transition: &Transition) {}
 }
 
 /// A monitor that ignores everything.
@@ -358,13 +464,19 @@ pub struct RunOutput {
     pub ticks: u64,
     /// Simulated time, s.
     pub sim_time_s: f64,
-    /// True if the schedule completed (else the time limit stopped it).
+    /// True if the learning schedule completed.
     pub finished: bool,
+    /// Every change of flight phase, in order.
+    pub transitions: Vec<Transition>,
+    /// How the mission ended (`None`: the time limit stopped it in the air).
+    pub outcome: Option<Outcome>,
 }
 
-/// The initial vehicle position: hovering at p*(0).
+/// The vehicle's start: on the floor ([`crate::dynamics::GROUND_Z`]) below the
+/// maneuver's start point p*(0), landed.
 pub fn initial_position(maneuver: &FigureEight) -> Vec3 {
-    maneuver.sample(0.0).position
+    let p = maneuver.sample(0.0).position;
+    Vec3::new(p.x, p.y, crate::dynamics::GROUND_Z)
 }
 
 /// Upper bound on the simulated time a schedule needs, s (a guard, with margin).
@@ -378,8 +490,10 @@ pub fn time_limit(cfg: &Config, nominal_period: f64) -> f64 {
     for l in &s.levels {
         t += (l.updates as f64 + 1.0) * per_iter * nominal_period / l.lambda;
     }
-    // Discarded measurements add periods: allow twice the nominal schedule.
-    2.0 * t + 10.0
+    // Discarded measurements add periods: allow twice the nominal schedule,
+    // plus the flight phases around it (take-off, hovers, entry, exit, landing:
+    // about 20 s with the default `[mission]`).
+    2.0 * t + 120.0
 }
 
 /// Runs the whole experiment in one process, deterministically.
@@ -393,19 +507,14 @@ pub fn run_in_process(
     let rate = cfg.experiment.control_rate_hz;
     let dt = 1.0 / rate;
     let axes = cfg.controller.axes();
-    let mut plant = Plant::new(
-        cfg.plant.clone(),
-        axes,
-        initial_position(&maneuver),
-        Vec3::zeros(),
-    );
+    let mut plant = Plant::landed(cfg.plant.clone(), axes, initial_position(&maneuver));
     let mut mocap = MocapSim::new(cfg.effective_mocap(), rate, cfg.plant.seed)?;
     let mut observer = Observer::new(
         cfg.observer.clone(),
         cfg.mocap.rate_hz,
         cfg.plant.model == PlantModel::Nominal,
     );
-    let mut controller = ControllerStage::new(cfg, maneuver.clone());
+    let mut controller = ControllerStage::new(cfg, maneuver.clone())?;
     let mut learner = Learner::new(
         cfg.learning.clone(),
         cfg.experiment.schedule(),
@@ -419,7 +528,7 @@ pub fn run_in_process(
         None => None,
     };
     if let Some(c) = &start {
-        controller.start_from(c);
+        controller.start_from(c)?;
         learner.start_from(c);
     }
     let limit = time_limit(cfg, maneuver.period());
@@ -430,6 +539,8 @@ pub fn run_in_process(
         ticks: 0,
         sim_time_s: 0.0,
         finished: false,
+        transitions: Vec::new(),
+        outcome: None,
     };
     let mut tick = 0u64;
     loop {
@@ -444,19 +555,21 @@ pub fn run_in_process(
             let verdict = learner.on_period_end(&b);
             if let Some(c) = verdict.correction {
                 monitor.on_correction(&c);
-                controller.install(&c);
+                controller.install(&c)?;
                 out.final_correction = c;
             }
+            controller.on_status(&verdict.status);
             monitor.on_status(&verdict.status);
             if verdict.status.has(Event::Measured) {
                 out.records
                     .push(IterationRecord::from_status(&verdict.status));
             }
             out.statuses.push(verdict.status);
-            if verdict.status.has(Event::Finished) {
-                out.finished = true;
-                break;
-            }
+            out.finished |= verdict.status.has(Event::Finished);
+        }
+        if let Some(tr) = controller.transition() {
+            monitor.on_transition(&tr);
+            out.transitions.push(tr);
         }
         let (cmd, sp) = controller.finish_tick();
         learner.on_sample(&sp);
@@ -471,6 +584,10 @@ pub fn run_in_process(
         plant.apply(&cmd);
         plant.advance(dt);
         tick += 1;
+        if controller.mission().phase() == Phase::Landed {
+            out.outcome = controller.mission().outcome();
+            break;
+        }
     }
     out.ticks = tick;
     out.sim_time_s = tick_time(tick, rate);
@@ -528,7 +645,7 @@ mod tests {
     fn latency_compensation_predicts_with_the_commands_in_flight() {
         let cfg = Config::from_toml("[controller]\nlatency_compensation_s = 0.02\n", "t").unwrap();
         let eight = FigureEight::design(&cfg.maneuver).unwrap();
-        let mut stage = ControllerStage::new(&cfg, eight);
+        let mut stage = ControllerStage::new(&cfg, eight).unwrap();
         // Four commands 5 ms apart, sent at 0.98–0.995 s: they act over 1.0–1.02 s.
         let t = 1.0;
         for i in 0..4 {

@@ -605,6 +605,10 @@ impl Learner {
 
     /// Accepts the controller's record of one tick.
     pub fn on_sample(&mut self, s: &SetpointSample) {
+        // Only the learning phase counts periods; take-off, entry, exit are not measured.
+        if s.phase != crate::mission::Phase::Learning.code() {
+            return;
+        }
         if self.acc.period != Some(s.period_index) {
             let next = PeriodAccumulator {
                 period: Some(s.period_index),
@@ -1115,6 +1119,7 @@ mod tests {
                     ],
                     measured_valid: 1,
                     reserved: flags,
+                    phase: crate::mission::Phase::Learning.code(),
                     ..SetpointSample::default()
                 });
             }

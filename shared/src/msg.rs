@@ -208,7 +208,7 @@ impl Command {
 /// What the controller flew at one tick, for the learner (published by `controller`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("quad_ilc::SetpointSample.v1")]
+#[type_name("quad_ilc::SetpointSample.v2")]
 pub struct SetpointSample {
     /// Header; `time_s` is the tick time.
     pub header: Header,
@@ -234,6 +234,13 @@ pub struct SetpointSample {
     /// [`SetpointSample::SATURATED_THRUST`] and friends; 0 when none. (Was
     /// reserved: senders that do not know it send 0.)
     pub reserved: u32,
+    /// Flight phase of this tick, [`crate::mission::Phase::code`] (4: learning,
+    /// the only phase the learner measures; the period fields count learning
+    /// periods and hold their last values outside it).
+    pub phase: u32,
+    /// Weight of the learnt correction in the set point, 0–1 (it fades in with
+    /// the entry and out with the exit).
+    pub correction_weight: f32,
 }
 
 impl SetpointSample {
@@ -252,6 +259,59 @@ impl SetpointSample {
     pub fn has_measurement(&self) -> bool {
         self.measured_valid == 1 && all_finite(&self.measured_position)
     }
+}
+
+/// A change of flight phase (published by `controller` on `mission/status` at
+/// each transition; a run starts in preflight).
+///
+/// Codes: `phase`/`from_phase` are [`crate::mission::Phase::code`]s, `reason` a
+/// [`crate::mission::TransitionReason`] code and `abort` an
+/// [`crate::mission::AbortReason`] code (0: none); [`crate::mission`] converts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quad_ilc::MissionStatus.v1")]
+pub struct MissionStatus {
+    /// Header; `time_s` is the tick of the transition.
+    pub header: Header,
+    /// Phase entered.
+    pub phase: u32,
+    /// Phase left (equal to `phase` in the first status of a run).
+    pub from_phase: u32,
+    /// Why: a transition-reason code.
+    pub reason: u32,
+    /// The mission's (first) abort reason so far, an abort-reason code; 0: none.
+    pub abort: u32,
+    /// The abort's measured value (error m, coordinate m, age s, timeout s).
+    pub abort_value: f64,
+    /// The abort's bound (m or s), or the axis (0 x, 1 y, 2 z) of a volume abort.
+    pub abort_limit: f64,
+    /// 0 while flying, 1 landed after the whole mission, 2 landed after an abort.
+    pub outcome: u32,
+    /// Always 0.
+    pub reserved: u32,
+}
+
+/// An operator's request to the mission (published by the launcher or
+/// `quad-ilc ctl` on `operator/command`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quad_ilc::OperatorRequest.v1")]
+pub struct OperatorRequest {
+    /// Header; `time_s` is the sender's wall-clock time since its start, s.
+    pub header: Header,
+    /// 1 start, 2 abort, 3 land ([`OperatorRequest::START`] …).
+    pub command: u32,
+    /// Always 0.
+    pub reserved: u32,
+}
+
+impl OperatorRequest {
+    /// Start the mission.
+    pub const START: u32 = 1;
+    /// Abort: stop, hold, land.
+    pub const ABORT: u32 = 2;
+    /// Leave the maneuver and land.
+    pub const LAND: u32 = 3;
 }
 
 /// Marks the end of a maneuver period (published by `controller` at the boundary).

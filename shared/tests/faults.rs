@@ -3,6 +3,7 @@
 
 use quad_ilc_core::config::Config;
 use quad_ilc_core::experiment::{run_in_process, Monitor, NoMonitor, TickRecord};
+use quad_ilc_core::mission::{AbortReason, Outcome, Phase};
 use quad_ilc_core::msg::Event;
 use quad_ilc_core::msg::{self, LearnerStatus};
 
@@ -41,9 +42,15 @@ impl Monitor for OutageLog {
 
 #[test]
 fn mocap_outages_from_one_sample_to_half_a_second() {
-    // The outage starts in the measured period of iteration 1 (periods of 4.694 s:
-    // period 0 settles, 1 measures iteration 0, 2 settles, 3 measures iteration 1).
-    let start = 3.0 * 4.694 + 1.0;
+    // The outage starts in the measured period of iteration 1 (periods of 4.694 s
+    // from the start of learning: period 0 settles, 1 measures iteration 0, 2
+    // settles, 3 measures iteration 1). The mission's own abort on a stale
+    // estimate (0.3 s by default) is widened here: what is under test is how
+    // the observer, the controller's fallback and the learner ride through an
+    // outage (`a_long_outage_aborts_the_mission` covers the abort).
+    let base = "[experiment]\niterations = 12\n[learning]\nmax_missing_fraction = 0.02\n[mission]\nestimate_stale_limit_s = 1.0\n[mocap]\ndropout_probability = 0.0\n";
+    let learning = learning_start(&config(base));
+    let start = learning + 3.0 * 4.694 + 1.0;
     for (duration, expect_stale, expect_discard) in [
         (0.005, false, false),
         (0.05, false, false),
@@ -52,7 +59,7 @@ fn mocap_outages_from_one_sample_to_half_a_second() {
         (0.5, true, true),
     ] {
         let cfg = config(&format!(
-            "[experiment]\niterations = 12\n[learning]\nmax_missing_fraction = 0.02\n[mocap]\ndropout_probability = 0.0\noutage_start_s = {start}\noutage_duration_s = {duration}\n"
+            "{base}outage_start_s = {start}\noutage_duration_s = {duration}\n"
         ));
         let mut log = OutageLog::default();
         let out = run_in_process(&cfg, None, &mut log).unwrap();
@@ -87,7 +94,7 @@ fn mocap_outages_from_one_sample_to_half_a_second() {
             discarded, expect_discard,
             "discard for a {duration} s outage"
         );
-        // Learning converges all the same.
+        // Learning converges all the same, and the mission completes.
         let last = out.records.last().unwrap();
         assert_eq!(last.index, 12);
         assert!(
@@ -95,14 +102,52 @@ fn mocap_outages_from_one_sample_to_half_a_second() {
             "after a {duration} s outage: {:?}",
             last.coefficient_norms_m
         );
+        assert_eq!(out.outcome, Some(Outcome::Completed));
     }
+}
+
+/// Time at which the learning phase of `cfg`'s mission starts, s.
+fn learning_start(cfg: &Config) -> f64 {
+    let mut short = cfg.clone();
+    short.experiment.iterations = 0;
+    let out = run_in_process(&short, None, &mut NoMonitor).unwrap();
+    out.transitions
+        .iter()
+        .find(|t| t.to == Phase::Learning)
+        .expect("the mission reaches learning")
+        .time_s
+}
+
+#[test]
+fn a_long_outage_aborts_the_mission() {
+    // With the default limit (0.3 s of estimate without a mocap frame), a 0.5 s
+    // outage in mid-learning aborts: decelerate, hold, land.
+    let base = "[experiment]\niterations = 6\n[mocap]\ndropout_probability = 0.0\n";
+    let start = learning_start(&config(base)) + 6.0;
+    let cfg = config(&format!(
+        "{base}outage_start_s = {start}\noutage_duration_s = 0.5\n"
+    ));
+    let out = run_in_process(&cfg, None, &mut NoMonitor).unwrap();
+    let Some(Outcome::Aborted(AbortReason::EstimateStale { age_s, limit_s })) = out.outcome else {
+        panic!("outcome {:?}", out.outcome);
+    };
+    println!("aborted after {age_s:.3} s of stale estimate (limit {limit_s} s)");
+    assert!(age_s > limit_s && age_s < limit_s + 0.02, "{age_s}");
+    let phases: Vec<Phase> = out.transitions.iter().map(|t| t.to).collect();
+    assert_eq!(
+        &phases[phases.len() - 3..],
+        [Phase::Abort, Phase::Land, Phase::Landed]
+    );
+    assert!(!out.finished);
 }
 
 #[test]
 fn divergence_guard_rolls_back_and_keeps_the_error_bounded() {
     // The `ideal` vehicle made sluggish (60 ms lags, 30 ms latency), on which learning at λ = 1
-    // from zero diverges: the nominal model's phase is wrong at the high harmonics.
-    let base = "[experiment]\nlambda = 1.0\niterations = 10\n[plant]\nprofile = \"ideal\"\nrate_lag_s = 0.06\nthrust_lag_s = 0.06\ncommand_latency_s = 0.03\n";
+    // from zero does not converge: the nominal model's phase is wrong at the high harmonics.
+    // The mission's abort on a large tracking error is lifted: it would end the
+    // unguarded run before the learner's own guard is put to the test.
+    let base = "[experiment]\nlambda = 1.0\niterations = 10\n[plant]\nprofile = \"ideal\"\nrate_lag_s = 0.06\nthrust_lag_s = 0.06\ncommand_latency_s = 0.03\n[mission]\nabort_error_m = 100.0\n";
     let off = run_in_process(
         &config(&format!("{base}[safety]\nguard = false\n")),
         None,
@@ -127,9 +172,13 @@ fn divergence_guard_rolls_back_and_keeps_the_error_bounded() {
         peak(&on.records),
         uncorrected
     );
+    // With corrections blended in over the settle periods (the mission) the
+    // unguarded learning no longer runs away as it did when each correction
+    // switched in one tick; it still makes the error worse than uncorrected,
+    // above the guard's bound, which is what the guard must catch.
     assert!(
-        peak(&off.records) > 2.0 * uncorrected,
-        "the unguarded run must diverge for this test to mean anything"
+        peak(&off.records) > 3.5 && peak(&off.records) > 1.2 * uncorrected,
+        "the unguarded run must exceed the guard's bound for this test to mean anything"
     );
     assert!(
         peak(&on.records) < 1.5 * uncorrected,

@@ -1,17 +1,21 @@
-//! `controller` (the `run` its binary wires): the high-rate feedback loop (5)–(9) on the set point
-//! p̂ = p*(λt) + p̄(t).
+//! `controller` (the `run` its binary wires): the flight mission and the
+//! high-rate feedback loop (5)–(9) on its set point, p̂ = p*(λt) + p̄(t) while
+//! learning.
 //!
-//! One command per state estimate. Corrections from the learner are kept and
-//! switched to only at a period boundary. In real time the loop never waits
-//! for the learner; in lockstep, at each period boundary, it waits for the
-//! learner's verdict on the period that ended (which may carry a correction
-//! applying from the next period), exactly as the in-process reference does.
+//! One command per state estimate. Corrections from the learner are handed to
+//! the mission, which blends them in over the settle periods. In real time the
+//! loop never waits for the learner; in lockstep, at each period boundary, it
+//! waits for the learner's verdict on the period that ended (which may carry a
+//! correction), exactly as the in-process reference does. Every change of
+//! flight phase is published on `mission/status`; operator requests arrive on
+//! `operator/command`.
 
 use anyhow::Context;
 use quad_ilc_core::config::ClockMode;
 use quad_ilc_core::experiment::ControllerStage;
 use quad_ilc_core::maneuver::FigureEight;
-use quad_ilc_core::msg::{Correction, LearnerStatus};
+use quad_ilc_core::mission::OperatorCommand;
+use quad_ilc_core::msg::{Correction, Header, LearnerStatus, MissionStatus};
 use quad_ilc_kit::{secs, topics, ServiceKit};
 use quad_ilc_transport::{mono_ns, Subscriber, Waiter};
 use std::path::Path;
@@ -32,7 +36,9 @@ fn drain_corrections(
             from_period = c.apply_from_period,
             "correction received"
         );
-        stage.install(&c);
+        if let Err(why) = stage.install(&c) {
+            tracing::warn!(iteration = c.iteration, %why, "correction refused by the mission");
+        }
     }
     Ok(())
 }
@@ -43,15 +49,17 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     let cfg = &kit.cfg;
     let clock = kit.clock();
     let maneuver = FigureEight::design(&cfg.maneuver)?;
-    let mut stage = ControllerStage::new(cfg, maneuver.clone());
+    let mut stage = ControllerStage::new(cfg, maneuver.clone())?;
     if let Some(path) = corrections_file {
         let start = quad_ilc_kit::corrections::load_start(path, cfg, &maneuver)?.1;
-        stage.start_from(&start);
+        stage.start_from(&start)?;
     }
     let commands = kit.publisher(topics::COMMAND)?;
     let setpoints = kit.publisher(topics::SETPOINT)?;
     let periods = kit.publisher(topics::PERIOD)?;
     let active = kit.publisher(topics::ACTIVE_CORRECTION)?;
+    let mission_status = kit.publisher(topics::MISSION_STATUS)?;
+    let operator = kit.subscriber(topics::OPERATOR)?;
     let estimates = kit.subscriber(topics::ESTIMATE)?;
     let corrections = kit.subscriber(topics::CORRECTION)?;
     let statuses = kit.subscriber(topics::LEARNER_STATUS)?;
@@ -61,6 +69,7 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     let mut latency = kit.latency_log();
     let est_key = waiter.attach_with_deadline(&estimates, secs(cfg.launch.stale_timeout_s))?;
     waiter.attach(&corrections)?;
+    waiter.attach(&operator)?;
     // The learner's verdicts wake only the lockstep hand-off, never the loop.
     let status_reactor = kit.transport.reactor()?;
     let mut status_waiter = status_reactor.waiter();
@@ -79,7 +88,14 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
         }
         drain_corrections(&mut stage, &corrections)?;
         if clock == ClockMode::RealTime {
-            while statuses.try_recv()?.is_some() {}
+            while let Some(s) = statuses.try_recv()? {
+                stage.on_status(&s);
+            }
+        }
+        while let Some(r) = operator.try_recv()? {
+            let command = OperatorCommand::of(&r);
+            tracing::info!(?command, "operator request");
+            stage.operator(command);
         }
         while let Some(est) = estimates.try_recv()? {
             let received = mono_ns();
@@ -94,6 +110,18 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
                 );
             }
             let at_boundary = stage.begin_tick(&est);
+            if let Some(tr) = stage.transition() {
+                let m = stage.mission();
+                tracing::info!(from = %tr.from, to = %tr.to, reason = %tr.reason, "phase");
+                let mut header = Header::new(0, est.header.tick, est.header.time_s, f64::NAN);
+                header.publish_mono_ns = mono_ns();
+                mission_status.send(&MissionStatus::of(
+                    header,
+                    &tr,
+                    m.abort_reason(),
+                    m.outcome(),
+                ))?;
+            }
             if let Some(boundary) = at_boundary {
                 let mut b = boundary;
                 b.header.publish_mono_ns = mono_ns();
@@ -139,9 +167,10 @@ fn await_verdict(
     let verdict = waiter
         .wait_for(statuses, timeout, |s| s.period_index == period)
         .with_context(|| format!("no learner verdict on period {period}"))?;
-    if verdict.is_none() {
+    let Some(verdict) = verdict else {
         return Ok(false);
-    }
+    };
+    stage.on_status(&verdict);
     // The learner publishes a correction before the status that announces it.
     drain_corrections(stage, corrections)?;
     Ok(true)

@@ -14,11 +14,13 @@
 //! | `correction` | [`Correction`] | learner → controller | once per iteration |
 //! | `learner/status` | [`LearnerStatus`] | learner → controller, launcher | once per period |
 //! | `correction/active` | [`Correction`] | controller → learner (latest value) | once per period |
+//! | `mission/status` | [`MissionStatus`] | controller → launcher, recorder | at each phase change |
+//! | `operator/command` | [`OperatorRequest`] | launcher, `quad-ilc ctl` → controller | on request |
 
 use quad_ilc_core::config::ClockMode;
 use quad_ilc_core::msg::{
-    Command, Correction, LearnerStatus, MocapSample, PeriodBoundary, SetpointSample, StateEstimate,
-    VehicleLink, VehicleState,
+    Command, Correction, LearnerStatus, MissionStatus, MocapSample, OperatorRequest,
+    PeriodBoundary, SetpointSample, StateEstimate, VehicleLink, VehicleState,
 };
 use quad_ilc_transport::{Overflow, Topic, TopicOptions};
 use std::time::Duration;
@@ -44,6 +46,11 @@ pub const LEARNER_STATUS: Topic<LearnerStatus> = Topic::new("learner/status");
 /// The correction in force, from the controller at each period boundary (latest value).
 pub const ACTIVE_CORRECTION: Topic<Correction> = Topic::new("correction/active");
 
+/// Every change of flight phase, from the controller.
+pub const MISSION_STATUS: Topic<MissionStatus> = Topic::new("mission/status");
+/// The operator's start, abort and land requests, to the controller.
+pub const OPERATOR: Topic<OperatorRequest> = Topic::new("operator/command");
+
 /// Settings of `topic` for a run with `clock`.
 ///
 /// Lockstep never loses a sample (publishers block on a full subscriber);
@@ -63,7 +70,15 @@ fn options_by_name(name: &str, clock: ClockMode) -> TopicOptions {
     } else if name == SETPOINT.name() {
         // A whole period of samples may queue while the learner updates.
         lossless.with_buffer_size(8192)
-    } else if [PERIOD.name(), CORRECTION.name(), LEARNER_STATUS.name()].contains(&name) {
+    } else if [
+        PERIOD.name(),
+        CORRECTION.name(),
+        LEARNER_STATUS.name(),
+        MISSION_STATUS.name(),
+        OPERATOR.name(),
+    ]
+    .contains(&name)
+    {
         lossless.with_buffer_size(256)
     } else {
         match clock {
@@ -89,6 +104,8 @@ mod tests {
             assert!(blocking(options(PERIOD, clock)));
             assert!(blocking(options(LEARNER_STATUS, clock)));
             assert!(blocking(options(CORRECTION, clock)));
+            assert!(blocking(options(MISSION_STATUS, clock)));
+            assert!(blocking(options(OPERATOR, clock)));
             assert_eq!(options(ACTIVE_CORRECTION, clock), TopicOptions::latest());
         }
     }

@@ -64,11 +64,10 @@ pub fn run(kit: &ServiceKit, opts: &Options) -> anyhow::Result<()> {
     let maneuver = FigureEight::design(&cfg.maneuver).context("maneuver")?;
     let rate = cfg.experiment.control_rate_hz;
     let dt = 1.0 / rate;
-    let mut plant = Plant::new(
+    let mut plant = Plant::landed(
         cfg.plant.clone(),
         cfg.controller.axes(),
         initial_position(&maneuver),
-        Vec3::zeros(),
     );
     let failsafe_law = PositionController::new(cfg.controller.clone());
 

@@ -10,6 +10,7 @@
 //! carries the saturation flags and is written as `saturated`; the
 //! monotonic-clock stamps are left out when they are 0 (lockstep).
 
+use quad_ilc_core::mission::Phase;
 use quad_ilc_core::msg::Event;
 use quad_ilc_core::msg::{
     Command, Correction, Header, LearnerStatus, MocapSample, SetpointSample, StateEstimate,
@@ -323,6 +324,17 @@ pub struct SetpointJson {
     pub error_m: Vector3,
     #[serde(default)]
     pub error_norm_m: Num,
+    /// Flight phase of the tick (`"takeoff"`, `"learning"`, …); recordings made
+    /// before the mission existed flew only the learning phase.
+    #[serde(default = "learning_phase")]
+    pub phase: String,
+    /// Weight of the learnt correction in the set point, 0–1.
+    #[serde(default)]
+    pub correction_weight: Num,
+}
+
+fn learning_phase() -> String {
+    Phase::Learning.name().to_string()
 }
 
 /// The tracking error `measured − nominal` of a set-point sample, m.
@@ -351,6 +363,9 @@ impl From<&SetpointSample> for SetpointJson {
             saturated: s.reserved,
             error_m: e.into(),
             error_norm_m: Num((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()),
+            phase: Phase::from_code(s.phase)
+                .map_or_else(|| s.phase.to_string(), |p| p.name().to_string()),
+            correction_weight: Num(f64::from(s.correction_weight)),
         }
     }
 }
@@ -369,6 +384,11 @@ impl From<&SetpointJson> for SetpointSample {
             measured_position: s.measured_position.into(),
             measured_valid: s.measured_valid,
             reserved: s.saturated,
+            phase: Phase::ALL
+                .iter()
+                .find(|p| p.name() == s.phase)
+                .map_or(0, |p| p.code()),
+            correction_weight: s.correction_weight.0 as f32,
         }
     }
 }

@@ -126,6 +126,8 @@ fn fly(cfg: &Config, ground: Vec3, abort_at_s: Option<f64>) -> Flown {
                 measured_position: est.position,
                 measured_valid: u32::from(out.measuring && est.measurement_age_s <= 0.05),
                 reserved: 0,
+                phase: out.phase.code(),
+                correction_weight: out.correction_weight as f32,
             });
         }
         let slot = match out.phase {

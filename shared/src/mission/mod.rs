@@ -72,6 +72,7 @@ mod phase;
 pub mod profile;
 #[cfg(test)]
 mod scenario_tests;
+mod status;
 pub mod warp;
 
 pub use phase::{

@@ -931,6 +931,14 @@ impl Mission {
         }
     }
 
+    /// The set point the motion in force gives at `t`, without checks or
+    /// transitions: a look-ahead (latency compensation flies the set point of
+    /// the time its command acts).
+    pub fn preview(&self, t: f64) -> TrajectorySample {
+        let s = self.motion.sample(t, &self.maneuver);
+        self.setpoint(t, &s)
+    }
+
     /// The set point: reference plus the weighted correction.
     fn setpoint(&self, t: f64, s: &MotionSample) -> TrajectorySample {
         let Some(clock) = s.clock else {
