@@ -1,8 +1,9 @@
 //! One `quad-ilc launch`: the resolved config written to `OUT/config.toml`,
 //! the recorder started and ready, the pipeline started in stages
-//! ([`crate::pipeline::start`]), the learner's progress followed, everything
-//! stopped — when the schedule is done and recorded, on Ctrl-C, or as soon as
-//! any process dies — and the outputs written as `simulate` writes them.
+//! ([`crate::pipeline::start`]), the learner's progress and the flight phases
+//! followed, everything stopped — when the vehicle has landed and the run is
+//! recorded, on Ctrl-C, or as soon as any process dies — and the outputs
+//! written as `simulate` writes them.
 
 use crate::config::{self, clock_name, RESOLVED_FILE};
 use crate::pipeline::{self, PipelineSpec, StartStop, RECORDER, ROLES};
@@ -10,10 +11,12 @@ use crate::supervisor::{Line, Supervisor};
 use anyhow::{bail, Context};
 use quad_ilc_core::config::{ClockMode, Config};
 use quad_ilc_core::learning::IterationRecord;
-use quad_ilc_core::msg::{Correction, Event, LearnerStatus};
+use quad_ilc_core::msg::{Correction, Event, LearnerStatus, MissionStatus};
 use quad_ilc_kit::{topic_options, topics};
 use quad_ilc_outputs::progress::{total_iterations, Progress};
-use quad_ilc_outputs::{write_outputs, write_summary, Collector, RunInfo, SUMMARY_FILE};
+use quad_ilc_outputs::{
+    write_outputs, write_summary, Collector, MissionLog, RunInfo, SUMMARY_FILE,
+};
 use quad_ilc_recorder::{RecordingSummary, Stream, MCAP_FILE};
 use quad_ilc_transport::{cleanup_stale, Subscriber, Transport, Waiter};
 use std::path::{Path, PathBuf};
@@ -52,7 +55,7 @@ pub struct Launch {
 /// How a launch ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
-    /// The schedule completed.
+    /// The vehicle landed (after the whole mission or an abort: see the summary's outcome).
     Finished,
     /// Ctrl-C (or SIGTERM) stopped it.
     Interrupted,
@@ -85,11 +88,18 @@ pub fn launch(l: &Launch) -> anyhow::Result<Outcome> {
             topics::LEARNER_STATUS,
             topic_options(topics::LEARNER_STATUS, l.cfg.launch.clock),
         )?;
+        let mission = transport.subscriber::<MissionStatus>(
+            topics::MISSION_STATUS,
+            topic_options(topics::MISSION_STATUS, l.cfg.launch.clock),
+        )?;
         let reactor = transport.reactor()?;
         let mut waiter = reactor.waiter();
         waiter.attach(&statuses)?;
+        waiter.attach(&mission)?;
         let mut follow = Follow {
             statuses: &statuses,
+            mission: &mission,
+            log: MissionLog::default(),
             waiter: &mut waiter,
             interrupted: &interrupted,
             progress: Progress::new(total_iterations(&l.cfg)),
@@ -129,7 +139,7 @@ fn run_pipeline(
         }) {
             supervisor.stop(&[RECORDER], DEFAULT_STOP);
             if follow.interrupted() {
-                write_summary(&l.out, &l.cfg, &[])?;
+                write_summary(&l.out, &l.cfg, &[], &MissionLog::default())?;
                 return Ok(Outcome::Interrupted);
             }
             bail!(
@@ -174,10 +184,10 @@ fn run_pipeline(
     }
     supervisor.stop(&[RECORDER], RECORDER_GRACE);
     recorder.drain(&mut supervisor);
-    write_summary(&l.out, &l.cfg, &follow.records)?;
+    write_summary(&l.out, &l.cfg, &follow.records, &follow.log)?;
     let finished = matches!(result, Ok(Outcome::Finished));
     if l.record {
-        let written = outputs(l, finished, recorder.last_report.as_deref());
+        let written = outputs(l, finished, recorder.last_report.as_deref(), &follow.log);
         match (written, finished && recording_complete) {
             (Ok(()), _) => {}
             (Err(e), true) => return Err(e.context("writing the run's outputs")),
@@ -186,8 +196,9 @@ fn run_pipeline(
     }
     if finished {
         eprintln!(
-            "done: {} iterations, summary in {}",
+            "done: {} iterations, {}; summary in {}",
             follow.records.len(),
+            follow.log.outcome_text().unwrap_or_default(),
             l.out.join(SUMMARY_FILE).display()
         );
     }
@@ -197,9 +208,11 @@ fn run_pipeline(
 /// Grace of a recorder that never became ready.
 const DEFAULT_STOP: Duration = Duration::from_secs(2);
 
-/// Following the learner's statuses while the pipeline runs.
+/// Following the learner's statuses and the flight phases while the pipeline runs.
 struct Follow<'a, 'r, 'w> {
     statuses: &'a Subscriber<LearnerStatus>,
+    mission: &'a Subscriber<MissionStatus>,
+    log: MissionLog,
     waiter: &'a mut Waiter<'r, 'w>,
     interrupted: &'a AtomicBool,
     progress: Progress,
@@ -213,9 +226,27 @@ impl Follow<'_, '_, '_> {
 
     fn drain(&self) {
         while let Ok(Some(_)) = self.statuses.try_recv() {}
+        while let Ok(Some(_)) = self.mission.try_recv() {}
     }
 
-    /// Until the learner reports the schedule finished, a process dies,
+    /// Takes the phase changes; true once the vehicle has landed.
+    fn phases(&mut self) -> anyhow::Result<bool> {
+        while let Some(m) = self.mission.try_recv()? {
+            self.log.on_status(&m);
+            let reason = quad_ilc_core::mission::TransitionReason::name_of(m.reason);
+            self.progress.println(&format!(
+                "{:8.2} s  phase {} ({reason})",
+                m.header.time_s,
+                m.phase()
+            ));
+            if self.log.outcome.is_some() {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+
+    /// Until the vehicle has landed, a process dies,
     /// Ctrl-C arrives or a real-time run overruns its time limit.
     fn run(
         &mut self,
@@ -238,7 +269,6 @@ impl Follow<'_, '_, '_> {
             // Wakes on a status at once; the timeout bounds how late a Ctrl-C or a
             // dead process is noticed.
             let wake = self.waiter.wait(Duration::from_millis(50))?;
-            let mut finished = false;
             while let Some(s) = self.statuses.try_recv()? {
                 if !connected {
                     connected = true;
@@ -247,16 +277,13 @@ impl Follow<'_, '_, '_> {
                         started.elapsed().as_secs_f64()
                     ));
                 }
-                if finished {
-                    continue;
-                }
+                self.log.seen(s.header.time_s);
                 self.progress.status(&s);
                 if s.has(Event::Measured) {
                     self.records.push(IterationRecord::from_status(&s));
                 }
-                finished = s.has(Event::Finished);
             }
-            if finished {
+            if self.phases()? {
                 return Ok(Outcome::Finished);
             }
             if wake.shutdown() {
@@ -349,7 +376,12 @@ fn recorder_counts(line: &str) -> Option<(u64, u64)> {
 }
 
 /// Figures, report and corrections from the recording, as `simulate` makes them.
-fn outputs(l: &Launch, finished: bool, recorder_report: Option<&str>) -> anyhow::Result<()> {
+fn outputs(
+    l: &Launch,
+    finished: bool,
+    recorder_report: Option<&str>,
+    mission: &MissionLog,
+) -> anyhow::Result<()> {
     let mut collector = Collector::default();
     let mut summary = RecordingSummary::default();
     quad_ilc_recorder::replay::replay(
@@ -371,6 +403,7 @@ fn outputs(l: &Launch, finished: bool, recorder_report: Option<&str>) -> anyhow:
         start_file: l.start.as_ref().map(|s| s.0.as_path()),
         recording: Some(summary),
         finished,
+        mission: mission.clone(),
     };
     write_outputs(&l.out, &info, &collector, l.start.as_ref().map(|s| &s.1))?;
     Ok(())

@@ -13,7 +13,7 @@
 //! measurement the learner works on (as in the paper).
 
 use crate::chart::{self, builder, legend, log_range, mesh, text, tick_label, Chart, DrawResult};
-use crate::chart::{BLUE, GREY, LEGEND, RED};
+use crate::chart::{LineChart, Series, BLUE, GREY, LEGEND, RED};
 use crate::{Collector, MeasuredPeriod, RunInfo};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -388,5 +388,45 @@ pub fn write_all(
         series,
     };
     files.extend(save(&error, dir, "tracking_error")?);
+    files.extend(flight(info, c).write(&dir.join("flight_phases"), (1000, 560))?);
     Ok(files)
+}
+
+/// The whole flight: heights of set point and vehicle over the run time, with
+/// a marker at each change of phase.
+fn flight(info: &RunInfo<'_>, c: &Collector) -> LineChart {
+    let height = |pick: fn(&(f64, [f64; 3], [f64; 3])) -> f64| -> Vec<(f64, f64)> {
+        c.flight.iter().map(|f| (f.0, pick(f))).collect()
+    };
+    let top = c
+        .flight
+        .iter()
+        .map(|f| f.1[2].max(f.2[2]))
+        .filter(|z| z.is_finite())
+        .fold(0.5, f64::max);
+    let mut chart = LineChart::new(format!(
+        "Flight phases — {}",
+        info.mission
+            .outcome_text()
+            .unwrap_or_else(|| "not landed".into())
+    ))
+    .labels("run time, s", "height z, m")
+    .series(Series::new("set point", height(|f| f.1[2])).color(BLUE))
+    .series(
+        Series::new("vehicle (estimate)", height(|f| f.2[2]))
+            .color(RED)
+            .width(1),
+    );
+    for (i, span) in info.mission.spans().iter().enumerate().skip(1) {
+        chart = chart.series(
+            Series::new(
+                format!("{} from {:.1} s", span.name, span.start_s),
+                vec![(span.start_s, 0.0), (span.start_s, 1.1 * top)],
+            )
+            .color(crate::chart::color(i + 2))
+            .dashed(true)
+            .width(1),
+        );
+    }
+    chart
 }

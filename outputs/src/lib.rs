@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! OUT/
-//!   summary.json          the measured iterations and the maneuver ([`write_summary`])
+//!   summary.json          the iterations, the maneuver, the phases and the outcome ([`write_summary`])
 //!   report.md             the run's numbers beside the paper's ([`markdown`])
 //!   corrections.toml      the learnt correction (start another run with --corrections)
 //!   recording.mcap        every sample, Foxglove schemas (quad_ilc_recorder::mcap_out)
@@ -22,15 +22,18 @@ pub mod chart;
 pub mod compare;
 pub mod figures;
 pub mod markdown;
+pub mod mission;
 pub mod progress;
 
 use anyhow::Context;
+pub use mission::{MissionLog, PhaseSpan};
 use quad_ilc_core::config::Config;
 use quad_ilc_core::corrections::{self, CorrectionsFile};
 use quad_ilc_core::experiment::{Monitor, TickRecord};
 use quad_ilc_core::fourier::Spectrum;
 use quad_ilc_core::learning::{correction_sample, IterationRecord};
 use quad_ilc_core::maneuver::{FigureEight, FigureEightParams};
+use quad_ilc_core::mission::Phase;
 use quad_ilc_core::msg::{Correction, Event, LearnerStatus, SetpointSample};
 use quad_ilc_recorder::{Recorded, RecordingSummary};
 use serde::Serialize;
@@ -48,6 +51,11 @@ pub struct Summary<'a> {
     /// The maneuver flown: its design parameters and nominal period (what
     /// `quad-ilc compare` checks). Summaries written before it existed lack it.
     pub maneuver: ManeuverIdentity,
+    /// The flight phases, in order.
+    pub phases: Vec<PhaseSpan>,
+    /// `"completed"` or `"aborted: <reason>"` once landed; `null` if the run
+    /// stopped in the air (interrupted, time limit, a process failed).
+    pub outcome: Option<String>,
 }
 
 /// What identifies the maneuver of a run: the design parameters of the
@@ -98,13 +106,20 @@ impl std::fmt::Display for ManeuverIdentity {
 }
 
 /// Writes `summary.json` into `out` (created if missing): the measured
-/// `records` and the maneuver of `cfg`.
-pub fn write_summary(out: &Path, cfg: &Config, records: &[IterationRecord]) -> anyhow::Result<()> {
+/// `records`, the maneuver of `cfg` and the flight phases of `mission`.
+pub fn write_summary(
+    out: &Path,
+    cfg: &Config,
+    records: &[IterationRecord],
+    mission: &MissionLog,
+) -> anyhow::Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let path = out.join(SUMMARY_FILE);
     let text = serde_json::to_string_pretty(&Summary {
         iterations: records,
         maneuver: ManeuverIdentity::of(&cfg.maneuver),
+        phases: mission.spans(),
+        outcome: mission.outcome_text(),
     })?;
     std::fs::write(&path, text + "\n")
         .with_context(|| format!("cannot write {}", path.display()))?;
@@ -141,12 +156,27 @@ pub struct Collector {
     open: BTreeMap<u64, Vec<SetpointSample>>,
     /// True once the learner reported the schedule complete.
     pub finished: bool,
+    /// The whole flight at about 20 Hz: (time s, set point m, vehicle m), for
+    /// the flight figure.
+    pub flight: Vec<(f64, [f64; 3], [f64; 3])>,
 }
+
+/// Spacing of the samples kept in [`Collector::flight`], s.
+const FLIGHT_SPACING_S: f64 = 0.05;
 
 impl Collector {
     /// Takes one set-point sample.
     pub fn on_setpoint(&mut self, s: &SetpointSample) {
-        if !self.finished {
+        let t = s.header.time_s;
+        if self
+            .flight
+            .last()
+            .is_none_or(|l| t >= l.0 + FLIGHT_SPACING_S - 1e-9)
+        {
+            self.flight
+                .push((t, s.setpoint_position, s.measured_position));
+        }
+        if !self.finished && s.phase == Phase::Learning.code() {
             self.open.entry(s.period_index).or_default().push(*s);
         }
     }
@@ -251,6 +281,8 @@ pub struct RunInfo<'a> {
     pub recording: Option<RecordingSummary>,
     /// Whether the schedule completed.
     pub finished: bool,
+    /// The flight phases and the outcome.
+    pub mission: MissionLog,
 }
 
 /// The correction in force at the end: the last one published, else the

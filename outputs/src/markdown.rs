@@ -260,6 +260,30 @@ pub fn report(
         let _ = writeln!(s);
     }
 
+    let _ = writeln!(s, "## Flight\n");
+    let _ = writeln!(
+        s,
+        "Outcome: **{}**.\n",
+        info.mission
+            .outcome_text()
+            .unwrap_or_else(|| "not landed (the run stopped in the air)".into())
+    );
+    let _ = writeln!(
+        s,
+        "| phase | from, s | to, s | duration, s |\n|---|---|---|---|"
+    );
+    for p in info.mission.spans() {
+        let _ = writeln!(
+            s,
+            "| {} | {:.2} | {:.2} | {:.2} |",
+            p.name,
+            p.start_s,
+            p.end_s,
+            p.end_s - p.start_s
+        );
+    }
+    let _ = writeln!(s);
+
     let _ = writeln!(s, "## Figures\n");
     for f in figures
         .iter()

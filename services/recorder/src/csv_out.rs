@@ -165,6 +165,8 @@ pub fn columns(harmonics: usize, mono: bool) -> [Vec<String>; 7] {
             one("measured_valid"),
             axes("error", "m"),
             one("error_norm [m]"),
+            one("phase"),
+            one("correction_weight"),
         ]),
         cat(vec![
             header_columns(false, mono),
@@ -313,7 +315,9 @@ impl CsvOut {
             .nums(&s.measured_position)
             .int(s.measured_valid.into())
             .nums(&e)
-            .num((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt());
+            .num((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt())
+            .int(s.phase.into())
+            .num(s.correction_weight.into());
         self.put(4, &mut r)
     }
 

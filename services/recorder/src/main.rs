@@ -12,8 +12,8 @@
 //!   counted as lost, never waited for.
 //!
 //! Start it before the pipeline: it prints `ready` on stdout once subscribed.
-//! When the learner reports the schedule finished and every sample before it
-//! is written, it closes the files and prints `complete messages=N lost=M`;
+//! When the controller reports the touchdown (the first set point of the
+//! landed phase) and every sample up to it is written, it closes the files and prints `complete messages=N lost=M`;
 //! it then keeps draining (and discarding) until SIGINT/SIGTERM. Stopped
 //! before that, it writes what it has and prints `stopped messages=N lost=M`.
 

@@ -14,13 +14,13 @@
 //! a tick is handed out incomplete once some stream is `n` ticks past it, and
 //! the missing samples are counted as lost.
 //!
-//! The first status with [`Event::Finished`] at tick F ends the
-//! recording: tick samples from F on are dropped (as `run_in_process` stops
-//! before tick F's command), and [`Assembler::complete`] turns true once every
-//! tick stream has passed F − 1.
+//! The first set point of the landed phase, at tick L, ends the recording:
+//! samples from tick L + 1 on are dropped (as `run_in_process` stops after
+//! tick L, the touchdown), and [`Assembler::complete`] turns true once every
+//! tick stream has passed L.
 
 use crate::{Recorded, Stream};
-use quad_ilc_core::msg::Event;
+use quad_ilc_core::mission::Phase;
 use std::collections::BTreeMap;
 
 const TICK_STREAMS: usize = 5;
@@ -47,7 +47,7 @@ impl Assembler {
         }
     }
 
-    /// The tick of the first finished status, once seen.
+    /// The tick after the touchdown (the first landed set point), once seen.
     pub fn end(&self) -> Option<u64> {
         self.end
     }
@@ -61,24 +61,26 @@ impl Assembler {
     pub fn push(&mut self, r: Recorded) {
         let tick = r.tick();
         let stream = r.stream() as usize;
+        if self.end.is_some_and(|e| tick >= e) {
+            if stream < TICK_STREAMS {
+                self.newest[stream] = Some(self.newest[stream].map_or(tick, |n| n.max(tick)));
+            }
+            return;
+        }
         if stream >= TICK_STREAMS {
-            if self.end.is_some_and(|e| tick > e) || self.end.is_some() && is_finished(&r) {
-                return;
-            }
-            if is_finished(&r) {
-                self.end = Some(tick);
-                self.slots.retain(|&t, _| t < tick);
-            }
             self.pending.push(r);
             return;
         }
         self.newest[stream] = Some(self.newest[stream].map_or(tick, |n| n.max(tick)));
-        if self.end.is_some_and(|e| tick >= e) {
-            return;
-        }
         if self.emitted_through.is_some_and(|e| tick <= e) {
             // Too late (real time): its tick was handed out without it.
             return;
+        }
+        if is_landed(&r) {
+            let end = tick + 1;
+            self.end = Some(end);
+            self.slots.retain(|&t, _| t < end);
+            self.pending.retain(|p| p.tick() < end);
         }
         self.slots.entry(tick).or_default()[stream] = Some(r);
     }
@@ -167,16 +169,16 @@ impl Assembler {
     }
 }
 
-fn is_finished(r: &Recorded) -> bool {
-    matches!(r, Recorded::Status(s) if s.has(Event::Finished))
+fn is_landed(r: &Recorded) -> bool {
+    matches!(r, Recorded::Setpoint(s) if s.phase == Phase::Landed.code())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use quad_ilc_core::msg::{
-        Command, Correction, Header, LearnerStatus, MocapSample, SetpointSample, StateEstimate,
-        VehicleState,
+        Command, Correction, Event, Header, LearnerStatus, MocapSample, SetpointSample,
+        StateEstimate, VehicleState,
     };
 
     fn h(tick: u64) -> Header {
@@ -184,6 +186,10 @@ mod tests {
     }
 
     fn tick_samples(tick: u64) -> Vec<Recorded> {
+        tick_samples_in(tick, Phase::Learning)
+    }
+
+    fn tick_samples_in(tick: u64, phase: Phase) -> Vec<Recorded> {
         vec![
             Recorded::State(VehicleState {
                 header: h(tick),
@@ -203,9 +209,20 @@ mod tests {
             }),
             Recorded::Setpoint(SetpointSample {
                 header: h(tick),
+                phase: phase.code(),
                 ..Default::default()
             }),
         ]
+    }
+
+    /// Ticks from `landed` on are on the ground.
+    fn flown(tick: u64, landed: u64) -> Vec<Recorded> {
+        let phase = if tick >= landed {
+            Phase::Landed
+        } else {
+            Phase::Learning
+        };
+        tick_samples_in(tick, phase)
     }
 
     fn status(tick: u64, event: Event) -> Recorded {
@@ -223,36 +240,37 @@ mod tests {
         })
     }
 
-    /// The in-process order of ticks 0..end with a boundary (correction and
-    /// status) at tick 2 and the finished status at `end`.
-    fn canonical(end: u64) -> Vec<Recorded> {
+    /// The in-process order of ticks 0..=landed with a boundary (correction and
+    /// status) at tick 2, the finished status at 3 and the touchdown at `landed`.
+    fn canonical(landed: u64) -> Vec<Recorded> {
         let mut v = Vec::new();
-        for t in 0..end {
+        for t in 0..=landed {
             if t == 2 {
                 v.push(correction(2));
                 v.push(status(2, Event::Measured));
             }
-            v.extend(tick_samples(t));
+            if t == 3 {
+                v.push(status(3, Event::Finished));
+            }
+            v.extend(flown(t, landed));
         }
-        v.push(status(end, Event::Finished));
         v
     }
 
     #[test]
     fn any_interleaving_of_the_streams_comes_out_in_canonical_order() {
         // Read stream by stream (the worst interleaving a drain pass makes):
-        // all tick streams up to the finish and beyond, then the learner's.
+        // all tick streams up to the touchdown and beyond, then the learner's.
         let mut a = Assembler::new(None);
         let mut out = Vec::new();
         for stream in 0..5 {
             for t in 0..7 {
-                a.push(tick_samples(t)[stream]);
+                a.push(flown(t, 5)[stream]);
             }
         }
         a.push(correction(2));
         a.push(status(2, Event::Measured));
-        a.push(status(5, Event::Finished));
-        a.push(status(6, Event::Finished));
+        a.push(status(3, Event::Finished));
         a.pop_ready(&mut out);
         assert!(a.complete());
         assert_eq!(out, canonical(5));
@@ -278,17 +296,39 @@ mod tests {
         for r in &tick_samples(2)[3..] {
             a.push(*r);
         }
+        a.push(status(3, Event::Finished));
         for t in 3..5 {
-            for r in tick_samples(t) {
+            for r in flown(t, 4) {
                 a.push(r);
             }
         }
-        a.push(status(5, Event::Finished));
-        assert!(!a.complete(), "tick 4 not yet handed out");
+        // The plant is a tick ahead; the controller has landed at tick 4.
+        for r in &flown(5, 4)[..1] {
+            a.push(*r);
+        }
         a.pop_ready(&mut out);
         assert!(a.complete());
-        assert_eq!(out, canonical(5));
+        assert_eq!(out, canonical(4));
         assert_eq!(a.lost(), [0; 7]);
+    }
+
+    #[test]
+    fn the_recording_is_not_complete_before_the_touchdown_tick_is_whole() {
+        let mut a = Assembler::new(None);
+        let mut out = Vec::new();
+        for t in 0..4 {
+            for r in flown(t, 3) {
+                if !(t == 3 && matches!(r, Recorded::Mocap(_))) {
+                    a.push(r);
+                }
+            }
+        }
+        a.pop_ready(&mut out);
+        assert!(!a.complete(), "tick 3's mocap sample is missing");
+        a.push(flown(3, 3)[1]);
+        a.pop_ready(&mut out);
+        assert!(a.complete());
+        assert_eq!(out.len(), 4 * 5);
     }
 
     #[test]

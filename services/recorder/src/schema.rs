@@ -222,7 +222,13 @@ pub fn setpoint() -> Value {
             "measured_valid": integer("1 if backed by a recent mocap frame"),
             "saturated": integer("Bounds the command hit: 1 thrust, 2 tilt, 4 ω_x, 8 ω_y, 16 ω_z (0: none)"),
             "error_m": vec3("Tracking error measured − nominal, m"),
-            "error_norm_m": number("Norm of the tracking error, m")
+            "error_norm_m": number("Norm of the tracking error, m"),
+            "phase": {
+                "type": "string",
+                "enum": ["preflight", "takeoff", "hover", "entry", "learning", "exit", "land", "landed", "abort"],
+                "description": "Flight phase of the tick"
+            },
+            "correction_weight": number("Weight of the learnt correction in the set point, 0–1")
         }),
     )
 }

@@ -5,6 +5,23 @@ use super::{AbortReason, OperatorCommand, Outcome, Phase, Transition, Transition
 use crate::msg::{Header, MissionStatus, OperatorRequest};
 
 impl TransitionReason {
+    /// What a [`MissionStatus::reason`] code stands for (abort reasons in general).
+    pub fn name_of(code: u32) -> &'static str {
+        match code {
+            0 => "preflight checks passed",
+            1 => "at the start point",
+            2 => "hover settled",
+            3 => "on the maneuver",
+            4 => "learning finished",
+            5 => "operator land",
+            6 => "stopped",
+            7 => "touchdown",
+            8 => "abort",
+            9 => "hold done",
+            _ => "unknown",
+        }
+    }
+
     /// The code of this reason in [`MissionStatus::reason`].
     pub fn code(&self) -> u32 {
         match self {

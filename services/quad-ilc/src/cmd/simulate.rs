@@ -9,7 +9,7 @@ use super::fail;
 use quad_ilc_core::experiment::{run_in_process, Monitor};
 use quad_ilc_launcher::config;
 use quad_ilc_outputs::progress::{total_iterations, Progress};
-use quad_ilc_outputs::{write_outputs, write_summary, Collector, RunInfo, Tee};
+use quad_ilc_outputs::{write_outputs, write_summary, Collector, MissionLog, RunInfo, Tee};
 use quad_ilc_recorder::{Recording, RecordingMeta};
 use std::io::Write;
 use std::process::ExitCode;
@@ -64,14 +64,25 @@ pub fn run(args: Args) -> ExitCode {
         Ok(out) => out,
         Err(e) => return fail(e.into(), 2),
     };
-    if let Err(e) = write_summary(&args.run.out, &cfg, &out.records) {
+    // The last tick flown ends the last phase (the touchdown tick, once landed).
+    let last_tick = quad_ilc_core::experiment::tick_time(
+        out.ticks.saturating_sub(1),
+        cfg.experiment.control_rate_hz,
+    );
+    let mission = MissionLog::of(&out.transitions, out.outcome, last_tick);
+    if let Err(e) = write_summary(&args.run.out, &cfg, &out.records, &mission) {
         return fail(e, 1);
     }
     if !out.finished {
         eprintln!(
-            "warning: the schedule did not complete within the time limit ({:.1} s simulated)",
-            out.sim_time_s
+            "warning: the schedule did not complete ({:.1} s simulated, {})",
+            out.sim_time_s,
+            mission
+                .outcome_text()
+                .unwrap_or_else(|| "time limit reached in the air".into())
         );
+    } else if let Some(outcome) = mission.outcome_text() {
+        eprintln!("mission {outcome} after {:.1} s simulated", out.sim_time_s);
     }
     if let Some(recording) = recording {
         let recorded = match recording.finish() {
@@ -85,6 +96,7 @@ pub fn run(args: Args) -> ExitCode {
             start_file: args.run.corrections.as_deref(),
             recording: Some(recorded),
             finished: out.finished,
+            mission,
         };
         if let Err(e) = write_outputs(
             &args.run.out,
