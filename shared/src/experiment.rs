@@ -381,7 +381,13 @@ impl ControllerStage {
             time_in_period_s: clock.map_or(0.0, |c| c.time_in_period_s),
             lambda: self.mission.lambda(),
             nominal_position: msg::arr3(&out.reference.position),
-            setpoint_position: msg::arr3(&setpoint),
+            // Before the first estimate the vehicle's position is unknown and
+            // there is no set point (the motors idle): NaN in the record.
+            setpoint_position: if est.initialised == 1 {
+                msg::arr3(&setpoint)
+            } else {
+                [f64::NAN; 3]
+            },
             measured_position: est.position,
             measured_valid: u32::from(out.measuring && usable && est.measurement_age_s <= 0.05),
             reserved: saturated,
