@@ -100,9 +100,10 @@ fn vehicle_flies_its_failsafe_when_the_controller_is_killed() {
             states.recv_latest().unwrap()
         })
     };
-    // Fly for two seconds under control.
+    // Fly under control into the maneuver: take-off, hover and entry take
+    // about 10 s (learning starts at 9.7 s with the defaults).
     let mut s = next(Duration::from_secs(20));
-    while s.header.time_s < 2.0 {
+    while s.header.time_s < 11.0 {
         assert_eq!(s.failsafe, 0, "failsafe before any fault");
         s = next(Duration::from_secs(5));
     }

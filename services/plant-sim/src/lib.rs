@@ -3,9 +3,10 @@
 //! Publishes the vehicle's true state each control tick and integrates the
 //! commands it receives. In lockstep it steps only once the command for the
 //! current tick has arrived, so simulated time runs as fast as the pipeline
-//! can go; in real time an interval timer paces it and a command older than
-//! the timeout makes it fly its own failsafe (hover and descend) instead of
-//! repeating the last command.
+//! can go; in real time an interval timer paces it and, once commands have
+//! come, a command older than the timeout makes it fly its own failsafe
+//! (hover and descend) instead of repeating the last command. It starts
+//! landed, motors idle, below the maneuver's start point.
 
 use anyhow::Context;
 use quad_ilc_core::config::ClockMode;
@@ -83,7 +84,9 @@ pub fn run(kit: &ServiceKit, opts: &Options) -> anyhow::Result<()> {
     };
     tracing::info!(?clock, rate_hz = rate, "plant-sim running");
 
-    let mut last_command = Instant::now();
+    // None until the first command: a landed vehicle that was never commanded
+    // idles on the ground; the failsafe is for commands that stop coming.
+    let mut last_command: Option<Instant> = None;
     let mut in_failsafe = false;
     let mut rejected = 0u64;
     let mut hold = Vec3::zeros();
@@ -128,7 +131,7 @@ pub fn run(kit: &ServiceKit, opts: &Options) -> anyhow::Result<()> {
                                 tracing::warn!(tick, "commands are back; leaving failsafe");
                             }
                             in_failsafe = false;
-                            last_command = Instant::now();
+                            last_command = Some(Instant::now());
                             plant.apply(&c);
                         } else {
                             rejected += 1;
@@ -143,7 +146,7 @@ pub fn run(kit: &ServiceKit, opts: &Options) -> anyhow::Result<()> {
                         break;
                     }
                 }
-                if last_command.elapsed() > secs(opts.command_timeout_s) {
+                if last_command.is_some_and(|t| t.elapsed() > secs(opts.command_timeout_s)) {
                     if !in_failsafe {
                         tracing::warn!(
                             tick,
