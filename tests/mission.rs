@@ -150,3 +150,62 @@ fn lockstep_mission_flies_from_the_ground_back_to_the_ground_without_a_step() {
     }
     assert_clean(&prefix);
 }
+
+/// `quad-ilc ctl REQUEST --prefix P`, bounded.
+fn ctl(request: &str, prefix: &str) {
+    let mut g = Guard::spawn(
+        std::process::Command::new(support::bin("quad-ilc"))
+            .args(["ctl", request, "--prefix", prefix, "--wait", "30"]),
+    );
+    let (status, _, stderr) = g.wait_bounded(Duration::from_secs(60));
+    assert!(status.success(), "ctl {request}: {stderr}");
+}
+
+#[test]
+fn real_time_mission_starts_on_command_and_an_abort_ends_in_a_landing() {
+    let (prefix, dir) = support::unique("abort");
+    let cfg = support::write_config(
+        &dir,
+        "rt.toml",
+        "[experiment]\nlambda = 0.7\niterations = 10\n[launch]\nclock = \"real-time\"\n[mission]\nrequire_operator_start = true\n",
+    );
+    let out = dir.join("out");
+    let mut g = Guard::spawn(&mut launch_cmd(&cfg, &out, &prefix));
+    let stderr = g.stderr_lines();
+    // Without the start the vehicle stays on the ground.
+    let early = stderr.wait_for("operator keys", Duration::from_secs(60));
+    assert!(
+        early.iter().all(|l| !l.contains("phase takeoff")),
+        "{early:?}"
+    );
+    let quiet: Vec<String> = std::iter::from_fn(|| stderr.next_within(Duration::from_secs(2)))
+        .take_while(|_| true)
+        .take(20)
+        .collect();
+    assert!(
+        quiet.iter().all(|l| !l.contains("phase takeoff")),
+        "took off without a start: {quiet:?}"
+    );
+    ctl("start", &prefix);
+    stderr.wait_for("phase takeoff", Duration::from_secs(30));
+    stderr.wait_for("phase learning", Duration::from_secs(60));
+    ctl("abort", &prefix);
+    let tail = stderr.wait_for("phase landed", Duration::from_secs(60));
+    let (status, _, rest) = g.wait_bounded(Duration::from_secs(120));
+    assert!(status.success(), "launch failed:\n{tail:?}\n{rest}");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["outcome"], "aborted: operator abort");
+    let phases: Vec<&str> = summary["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        &phases[phases.len() - 4..],
+        ["learning", "abort", "land", "landed"],
+        "{phases:?}"
+    );
+    assert_clean(&prefix);
+}

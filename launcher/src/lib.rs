@@ -7,10 +7,12 @@
 //!   subscribes to, the staged start and the probe that waits for it;
 //! - [`config`]: the run's configuration, resolved and written once to
 //!   `OUT/config.toml` for every child;
-//! - [`run`]: one `quad-ilc launch`, from the resolved config to the outputs.
+//! - [`run`]: one `quad-ilc launch`, from the resolved config to the outputs;
+//! - [`operator`]: operator requests (the launcher's keys, `quad-ilc ctl`).
 #![warn(missing_docs)]
 
 pub mod config;
+pub mod operator;
 pub mod pipeline;
 pub mod run;
 pub mod supervisor;

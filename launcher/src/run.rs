@@ -6,11 +6,13 @@
 //! written as `simulate` writes them.
 
 use crate::config::{self, clock_name, RESOLVED_FILE};
+use crate::operator::{self, Key, Operator};
 use crate::pipeline::{self, PipelineSpec, StartStop, RECORDER, ROLES};
 use crate::supervisor::{Line, Supervisor};
 use anyhow::{bail, Context};
 use quad_ilc_core::config::{ClockMode, Config};
 use quad_ilc_core::learning::IterationRecord;
+use quad_ilc_core::mission::OperatorCommand;
 use quad_ilc_core::msg::{Correction, Event, LearnerStatus, MissionStatus};
 use quad_ilc_kit::{topic_options, topics};
 use quad_ilc_outputs::progress::{total_iterations, Progress};
@@ -21,7 +23,7 @@ use quad_ilc_recorder::{RecordingSummary, Stream, MCAP_FILE};
 use quad_ilc_transport::{cleanup_stale, Subscriber, Transport, Waiter};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 /// Longest wait for the recorder to subscribe to every stream.
@@ -96,10 +98,19 @@ pub fn launch(l: &Launch) -> anyhow::Result<Outcome> {
         let mut waiter = reactor.waiter();
         waiter.attach(&statuses)?;
         waiter.attach(&mission)?;
+        // Real time: the operator's keys in this terminal go to the mission.
+        let operator = match l.cfg.launch.clock {
+            ClockMode::RealTime => Some((
+                Operator::open(&transport, l.cfg.launch.clock)?,
+                operator::keys_from_stdin(),
+            )),
+            ClockMode::Lockstep => None,
+        };
         let mut follow = Follow {
             statuses: &statuses,
             mission: &mission,
             log: MissionLog::default(),
+            operator,
             waiter: &mut waiter,
             interrupted: &interrupted,
             progress: Progress::new(total_iterations(&l.cfg)),
@@ -129,6 +140,12 @@ fn run_pipeline(
         if l.record { ", with the recorder" } else { "" },
         spec.logs.display()
     ));
+    if follow.operator.is_some() {
+        follow.progress.println(
+            "operator keys (then Enter): s start, a abort, l land, q quit; \
+             or `quad-ilc ctl start|abort|land --prefix PREFIX` from another shell",
+        );
+    }
     let mut supervisor = Supervisor::new();
     let mut recorder = RecorderWatch::default();
     // The recorder first: subscribed to every stream before anything publishes.
@@ -213,6 +230,8 @@ struct Follow<'a, 'r, 'w> {
     statuses: &'a Subscriber<LearnerStatus>,
     mission: &'a Subscriber<MissionStatus>,
     log: MissionLog,
+    /// Real time: the operator's publisher and keys.
+    operator: Option<(Operator, mpsc::Receiver<Key>)>,
     waiter: &'a mut Waiter<'r, 'w>,
     interrupted: &'a AtomicBool,
     progress: Progress,
@@ -227,6 +246,27 @@ impl Follow<'_, '_, '_> {
     fn drain(&self) {
         while let Ok(Some(_)) = self.statuses.try_recv() {}
         while let Ok(Some(_)) = self.mission.try_recv() {}
+    }
+
+    /// Passes the operator's keys on; true for `q` on the ground (an airborne
+    /// `q` lands first: the run ends at the touchdown).
+    fn keys(&mut self) -> anyhow::Result<bool> {
+        let Some((operator, keys)) = &mut self.operator else {
+            return Ok(false);
+        };
+        while let Ok(key) = keys.try_recv() {
+            let command = match key {
+                Key::Mission(c) => c,
+                Key::Quit if !self.log.phase().airborne() => return Ok(true),
+                Key::Quit => OperatorCommand::Land,
+            };
+            operator.send(command)?;
+            self.progress.println(&format!(
+                "operator: {command:?} sent (phase {})",
+                self.log.phase()
+            ));
+        }
+        Ok(false)
     }
 
     /// Takes the phase changes; true once the vehicle has landed.
@@ -285,6 +325,9 @@ impl Follow<'_, '_, '_> {
             }
             if self.phases()? {
                 return Ok(Outcome::Finished);
+            }
+            if self.keys()? {
+                return Ok(Outcome::Interrupted);
             }
             if wake.shutdown() {
                 return Ok(Outcome::Interrupted);

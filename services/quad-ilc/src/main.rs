@@ -44,6 +44,9 @@ enum Command {
         after_help = "Example:\n  quad-ilc compare out/fixed out/ramp out/direct --out out/compare"
     )]
     Compare(cmd::compare::Args),
+    /// Send an operator request (start, abort, land) to a running launch.
+    #[command(after_help = "Example:\n  quad-ilc ctl abort --prefix quad-ilc-1234-5678abcd")]
+    Ctl(cmd::ctl::Args),
 }
 
 fn main() -> ExitCode {
@@ -54,5 +57,6 @@ fn main() -> ExitCode {
         Command::Launch(args) => cmd::launch::run(args),
         Command::Bench(args) => cmd::bench::run(args),
         Command::Compare(args) => cmd::compare::run(args),
+        Command::Ctl(args) => cmd::ctl::run(args),
     }
 }

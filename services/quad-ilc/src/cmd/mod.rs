@@ -4,6 +4,7 @@
 
 pub mod bench;
 pub mod compare;
+pub mod ctl;
 pub mod launch;
 pub mod maneuver;
 pub mod simulate;
