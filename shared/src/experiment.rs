@@ -22,7 +22,7 @@ use crate::math::{Vec3, GRAVITY};
 use crate::mission::warp::RampCheck;
 use crate::mission::{
     CorrectionUpdate, Mission, MissionError, MissionInput, MissionOutput, OperatorCommand, Outcome,
-    Phase, Transition,
+    Phase, PreflightChecks, Transition,
 };
 use crate::mocap::MocapSim;
 use crate::msg::Event;
@@ -70,6 +70,7 @@ pub struct ControllerStage {
     out: Option<MissionOutput>,
     /// The transition of the last tick, if any.
     transition: Option<Transition>,
+    preflight: PreflightChecks,
     learning_finished: bool,
     operator: OperatorCommand,
     vehicle: VehicleReport,
@@ -126,6 +127,7 @@ impl ControllerStage {
             settle_periods: cfg.learning.settle_periods,
             out: None,
             transition: None,
+            preflight: PreflightChecks::default(),
             learning_finished: false,
             operator: OperatorCommand::None,
             vehicle: VehicleReport::default(),
@@ -180,6 +182,11 @@ impl ControllerStage {
     /// The mission.
     pub fn mission(&self) -> &Mission {
         &self.mission
+    }
+
+    /// The preflight conditions at the last tick begun.
+    pub fn preflight(&self) -> PreflightChecks {
+        self.preflight
     }
 
     /// The transition of the last tick begun, if any.
@@ -258,6 +265,7 @@ impl ControllerStage {
         let out = self.mission.step(&input);
         self.out = Some(out);
         self.transition = out.transition;
+        self.preflight = out.preflight;
         let b = out.boundary?;
         self.last_period = b.ended_period + 1;
         if let Some(pos) = self
@@ -474,8 +482,12 @@ pub struct RunOutput {
     pub finished: bool,
     /// Every change of flight phase, in order.
     pub transitions: Vec<Transition>,
-    /// How the mission ended (`None`: the time limit stopped it in the air).
+    /// How the mission ended (`None`: the time limit stopped it in the air,
+    /// or on the ground in preflight).
     pub outcome: Option<Outcome>,
+    /// The preflight conditions at the last tick (what kept a mission that
+    /// never took off on the ground).
+    pub preflight: PreflightChecks,
 }
 
 /// The vehicle's start: on the floor ([`crate::dynamics::GROUND_Z`]) below the
@@ -547,6 +559,7 @@ pub fn run_in_process(
         finished: false,
         transitions: Vec::new(),
         outcome: None,
+        preflight: PreflightChecks::default(),
     };
     let mut tick = 0u64;
     loop {
@@ -597,6 +610,7 @@ pub fn run_in_process(
     }
     out.ticks = tick;
     out.sim_time_s = tick_time(tick, rate);
+    out.preflight = controller.preflight();
     Ok(out)
 }
 

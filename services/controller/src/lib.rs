@@ -12,9 +12,9 @@
 
 use anyhow::Context;
 use quad_ilc_core::config::ClockMode;
-use quad_ilc_core::experiment::ControllerStage;
+use quad_ilc_core::experiment::{ControllerStage, VehicleReport};
 use quad_ilc_core::maneuver::FigureEight;
-use quad_ilc_core::mission::OperatorCommand;
+use quad_ilc_core::mission::{OperatorCommand, Phase};
 use quad_ilc_core::msg::{Correction, Header, LearnerStatus, MissionStatus};
 use quad_ilc_kit::{secs, topics, ServiceKit};
 use quad_ilc_transport::{mono_ns, Subscriber, Waiter};
@@ -60,6 +60,18 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     let active = kit.publisher(topics::ACTIVE_CORRECTION)?;
     let mission_status = kit.publisher(topics::MISSION_STATUS)?;
     let operator = kit.subscriber(topics::OPERATOR)?;
+    // On hardware the mission waits for the vehicle's own report of armed and
+    // OFFBOARD (`mission.require_armed_offboard`) and watches the link.
+    let link = (cfg.launch.vehicle == "mavlink-bridge")
+        .then(|| kit.subscriber(topics::LINK))
+        .transpose()?;
+    if link.is_some() {
+        stage.vehicle(VehicleReport {
+            link_healthy: false,
+            armed: false,
+            offboard: false,
+        });
+    }
     let estimates = kit.subscriber(topics::ESTIMATE)?;
     let corrections = kit.subscriber(topics::CORRECTION)?;
     let statuses = kit.subscriber(topics::LEARNER_STATUS)?;
@@ -76,6 +88,7 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     status_waiter.attach(&statuses)?;
     tracing::info!(?clock, "controller running");
     let mut stale_reported = false;
+    let mut preflight_missing: Vec<&str> = Vec::new();
     let mut rejected = 0u64;
     loop {
         let wake = waiter.wait(Duration::from_secs(1))?;
@@ -90,6 +103,16 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
         if clock == ClockMode::RealTime {
             while let Some(s) = statuses.try_recv()? {
                 stage.on_status(&s);
+            }
+        }
+        if let Some(link) = &link {
+            while let Some(l) = link.try_recv()? {
+                stage.vehicle(VehicleReport {
+                    link_healthy: l.heartbeat_age_s >= 0.0
+                        && l.heartbeat_age_s < cfg.mavlink.heartbeat_timeout_s,
+                    armed: l.armed == 1,
+                    offboard: l.offboard == 1,
+                });
             }
         }
         while let Some(r) = operator.try_recv()? {
@@ -110,6 +133,11 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
                 );
             }
             let at_boundary = stage.begin_tick(&est);
+            let missing = stage.preflight().missing();
+            if stage.mission().phase() == Phase::Preflight && missing != preflight_missing {
+                tracing::info!(missing = %missing.join(", "), "preflight: waiting for");
+                preflight_missing = missing;
+            }
             if let Some(tr) = stage.transition() {
                 let m = stage.mission();
                 tracing::info!(from = %tr.from, to = %tr.to, reason = %tr.reason, "phase");

@@ -89,6 +89,9 @@ pub enum Request {
     Arm,
     /// Switch to OFFBOARD (`MAV_CMD_DO_SET_MODE`, PX4 main mode 6).
     Offboard,
+    /// Disarm after the mission's touchdown (`MAV_CMD_COMPONENT_ARM_DISARM`,
+    /// param1 = 0); PX4 accepts it only once landed.
+    Disarm,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -224,8 +227,14 @@ impl Bridge {
     }
 
     /// Queues an operator request; it is sent once setpoints have streamed for
-    /// `offboard_warmup_s`. Arming always goes before OFFBOARD.
+    /// `offboard_warmup_s`. Arming always goes before OFFBOARD; a disarm
+    /// replaces any arming or OFFBOARD request still queued.
     pub fn request(&mut self, r: Request) {
+        if r == Request::Disarm {
+            self.requests.clear();
+        } else {
+            self.requests.retain(|q| *q != Request::Disarm);
+        }
         if !self.requests.contains(&r) {
             self.requests.push_back(r);
             self.requests
@@ -578,6 +587,7 @@ impl Bridge {
                 let satisfied = match r {
                     Request::Arm => self.armed(),
                     Request::Offboard => self.offboard(),
+                    Request::Disarm => !self.armed(),
                 };
                 if satisfied {
                     tracing::info!(request = ?r, "already satisfied");
@@ -589,6 +599,9 @@ impl Bridge {
                         self.command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0])
                     }
                     Request::Offboard => self.set_mode(px4::MAIN_OFFBOARD, 0),
+                    Request::Disarm => {
+                        self.command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [0.0, 0.0, 0.0])
+                    }
                 };
                 self.start_command(Purpose::Request(r), command, now);
                 break;

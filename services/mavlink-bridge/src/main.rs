@@ -8,8 +8,11 @@
 //! (`vehicle/link`), and optionally forwards the mocap pose (`mocap`) to
 //! PX4's estimator. Only the configured system and component ids are heard.
 //!
-//! Safety (see [`bridge`]): arming and OFFBOARD only on `--arm`/`--offboard`,
-//! after setpoints have streamed for `mavlink.offboard_warmup_s`; stale
+//! Safety (see [`bridge`]): arming and OFFBOARD only on the operator's start
+//! (`operator/command`: the launcher's `s` key, `quad-ilc ctl start`) or, for
+//! bench tests, `--arm`/`--offboard`, and only after setpoints have streamed
+//! for `mavlink.offboard_warmup_s`; a disarm request once the mission has
+//! landed (`mission/status`), which PX4 accepts only on the ground; stale
 //! commands stop the stream and command `mavlink.safe_mode`; a lost vehicle
 //! heartbeat stops the bridge with exit status 3 (so `quad-ilc launch` stops
 //! the whole run, learning included).
@@ -31,6 +34,7 @@ use link::{Link, Received};
 use quad_ilc_core::config::{ClockMode, Config, ConfigError};
 use quad_ilc_core::hardware::MocapForward;
 use quad_ilc_core::math::GRAVITY;
+use quad_ilc_core::mission::{OperatorCommand, Phase as MissionPhase};
 use quad_ilc_core::msg::{Command, VehicleLink};
 use quad_ilc_kit::{topic_options, topics, CommonArgs};
 use quad_ilc_transport::{mono_ns, Publisher};
@@ -201,6 +205,21 @@ fn run(cfg: &Config, args: &Args) -> anyhow::Result<()> {
     } else {
         None
     };
+    // The operator's start arms and engages OFFBOARD (after the warm-up); the
+    // mission's touchdown disarms. Neither ever happens on its own.
+    let operator = if pipeline {
+        Some(transport.subscriber(topics::OPERATOR, topic_options(topics::OPERATOR, clock))?)
+    } else {
+        None
+    };
+    let mission = if pipeline {
+        Some(transport.subscriber(
+            topics::MISSION_STATUS,
+            topic_options(topics::MISSION_STATUS, clock),
+        )?)
+    } else {
+        None
+    };
     let mocap = if pipeline && cfg.mavlink.forward_mocap != MocapForward::Off {
         Some(transport.subscriber(topics::MOCAP, topic_options(topics::MOCAP, clock))?)
     } else {
@@ -212,6 +231,12 @@ fn run(cfg: &Config, args: &Args) -> anyhow::Result<()> {
         waiter.attach(c)?;
     }
     if let Some(m) = &mocap {
+        waiter.attach(m)?;
+    }
+    if let Some(o) = &operator {
+        waiter.attach(o)?;
+    }
+    if let Some(m) = &mission {
         waiter.attach(m)?;
     }
     waiter.interval(Duration::from_secs_f64(TICK_S))?;
@@ -272,6 +297,25 @@ fn run(cfg: &Config, args: &Args) -> anyhow::Result<()> {
         if let Some(m) = &mocap {
             while let Some(sample) = m.try_recv()? {
                 bridge.on_mocap(&sample, t);
+            }
+        }
+        if let Some(o) = &operator {
+            while let Some(r) = o.try_recv()? {
+                if OperatorCommand::of(&r) == OperatorCommand::Start {
+                    tracing::warn!(
+                        "operator start: arming and OFFBOARD once the setpoints have warmed up"
+                    );
+                    bridge.request(Request::Arm);
+                    bridge.request(Request::Offboard);
+                }
+            }
+        }
+        if let Some(m) = &mission {
+            while let Some(status) = m.try_recv()? {
+                if status.phase() == MissionPhase::Landed {
+                    tracing::warn!(outcome = ?status.outcome(), "the mission landed: disarming");
+                    bridge.request(Request::Disarm);
+                }
             }
         }
         let mut pattern_done = false;

@@ -247,6 +247,25 @@ impl PreflightChecks {
     pub fn all(&self) -> bool {
         self.mocap && self.estimate && self.volume && self.link && self.vehicle && self.start
     }
+
+    /// What is still missing, in words (empty when all are met).
+    pub fn missing(&self) -> Vec<&'static str> {
+        [
+            (self.mocap, "mocap tracked and fresh"),
+            (self.estimate, "state estimate"),
+            (
+                self.volume,
+                "maneuver and take-off point inside the flight volume (safety.volume_*_m)",
+            ),
+            (self.link, "vehicle link"),
+            (self.vehicle, "vehicle armed and in OFFBOARD"),
+            (self.start, "operator start"),
+        ]
+        .into_iter()
+        .filter(|(met, _)| !met)
+        .map(|(_, what)| what)
+        .collect()
+    }
 }
 
 /// Why a phase ended.

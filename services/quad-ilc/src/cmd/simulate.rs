@@ -73,6 +73,12 @@ pub fn run(args: Args) -> ExitCode {
     if let Err(e) = write_summary(&args.run.out, &cfg, &out.records, &mission) {
         return fail(e, 1);
     }
+    if out.transitions.is_empty() {
+        eprintln!(
+            "warning: the mission never left preflight; missing: {}",
+            out.preflight.missing().join(", ")
+        );
+    }
     if !out.finished {
         eprintln!(
             "warning: the schedule did not complete ({:.1} s simulated, {})",
