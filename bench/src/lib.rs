@@ -198,6 +198,22 @@ pub fn run(args: Args) -> ExitCode {
     exit(bench(&args))
 }
 
+/// The command line of a bench helper process: only its own arguments `A`.
+#[derive(Debug, clap::Parser)]
+#[command(version, about)]
+struct HelperCli<A: clap::Args> {
+    #[command(flatten)]
+    args: A,
+}
+
+/// The `main` of a helper process of the bench (`bench-pong`,
+/// `bench-udp-relay`): parses `A`, ends with the parent process, runs `body`
+/// and exits as [`exit`] says.
+pub fn helper_main<A: clap::Args>(body: fn(A) -> anyhow::Result<()>) -> ExitCode {
+    let args = <HelperCli<A> as clap::Parser>::parse().args;
+    exit(quad_ilc_kit::exit_with_parent().and_then(|()| body(args)))
+}
+
 /// The exit of a bench process: 0, 130 after Ctrl-C, 1 otherwise (with one
 /// `error:` line).
 pub fn exit(result: anyhow::Result<()>) -> ExitCode {

@@ -1,14 +1,15 @@
 //! What every quad-ilc service shares: the common command line, configuration
 //! loading, the topic table, logging and the start-up handshake.
 //!
-//! A service's `main` is `service_main(name, &args.common, |kit| run(&kit, …))`:
-//! [`service_main`] parses nothing itself; it starts the [`ServiceKit`]
-//! (configuration, transport, reactor, latency log) and turns every failure
-//! into one line on stderr and an exit code (2 for a bad configuration, 1
-//! otherwise). The service's `run` (in its library, so a test can drive it)
-//! creates its ports with [`ServiceKit::publisher`]/[`ServiceKit::subscriber`],
-//! waits for its consumers with [`ServiceKit::wait_for_subscribers`] and loops
-//! on [`ServiceKit::waiter`] until [`quad_ilc_transport::Wake::shutdown`].
+//! A service's `main` is `service_main(name, &args.common, |kit| run(&kit, …))`
+//! with `args` from [`service_args!`]: [`service_main`] parses nothing itself;
+//! it starts the [`ServiceKit`] (configuration, transport, reactor, latency
+//! log) and turns every failure into one line on stderr and an exit code (2
+//! for a bad configuration, 1 otherwise). The service's `run` (in its library,
+//! so a test can drive it) creates its ports with
+//! [`ServiceKit::publisher`]/[`ServiceKit::subscriber`], waits for its
+//! consumers with [`ServiceKit::wait_for_subscribers`] and loops on
+//! [`ServiceKit::waiter`] until [`quad_ilc_transport::Wake::shutdown`].
 #![warn(missing_docs)]
 
 use anyhow::Context;
@@ -54,6 +55,58 @@ pub struct CommonArgs {
     /// at shutdown (see [`LatencyLog`]; used by `quad-ilc bench`).
     #[arg(long)]
     pub latency_log: Option<PathBuf>,
+}
+
+/// A service's whole command line: [`CommonArgs`], then the service's own
+/// arguments `T` ([`NoArgs`] for none). Parse it with [`service_args!`], which
+/// names the command after the service's crate (name, version, description).
+#[derive(Debug, Clone, clap::Parser)]
+pub struct ServiceArgs<T: clap::Args> {
+    /// What every service accepts.
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// What only this service accepts.
+    #[command(flatten)]
+    pub own: T,
+}
+
+impl<T: clap::Args> ServiceArgs<T> {
+    /// Parses the process's command line as the command `name` (its
+    /// `--version` and `--help` show `version` and `about`); exits on a bad one.
+    pub fn parse_as(name: &'static str, version: &'static str, about: &'static str) -> Self {
+        use clap::{CommandFactory, FromArgMatches};
+        let matches = Self::command()
+            .name(name)
+            .version(version)
+            .about(about)
+            .get_matches();
+        Self::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
+    }
+}
+
+/// Parses the command line of the calling service: [`ServiceArgs`] of the
+/// given own arguments (none: [`NoArgs`]), named after the calling crate.
+#[macro_export]
+macro_rules! service_args {
+    ($own:ty) => {
+        $crate::ServiceArgs::<$own>::parse_as(
+            env!("CARGO_PKG_NAME"),
+            env!("CARGO_PKG_VERSION"),
+            env!("CARGO_PKG_DESCRIPTION"),
+        )
+    };
+}
+
+/// No arguments of a service's own.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct NoArgs {}
+
+/// `--corrections`: the learnt correction to start from (controller, learner).
+#[derive(Debug, Clone, clap::Args)]
+pub struct CorrectionsArgs {
+    /// Start from the learnt correction in this file (a run's corrections.toml).
+    #[arg(long, value_name = "FILE")]
+    pub corrections: Option<PathBuf>,
 }
 
 impl CommonArgs {

@@ -1,23 +1,11 @@
 //! `learner`: the iterative-learning process; see the library for what it does.
 
-use clap::Parser;
-use quad_ilc_kit::{service_main, CommonArgs};
+use quad_ilc_kit::{service_args, service_main, CorrectionsArgs};
 use std::process::ExitCode;
 
-/// Iterative learner of quad-ilc.
-#[derive(Debug, Parser)]
-#[command(version, about)]
-struct Args {
-    #[command(flatten)]
-    common: CommonArgs,
-    /// Start from the learnt correction in this file (a run's corrections.toml).
-    #[arg(long, value_name = "FILE")]
-    corrections: Option<std::path::PathBuf>,
-}
-
 fn main() -> ExitCode {
-    let args = Args::parse();
+    let args = service_args!(CorrectionsArgs);
     service_main("learner", &args.common, |kit| {
-        learner::run(&kit, args.corrections.as_deref())
+        learner::run(&kit, args.own.corrections.as_deref())
     })
 }

@@ -26,13 +26,13 @@ mod link;
 
 use anyhow::Context;
 use bridge::{Bridge, Phase, Request};
-use clap::{Parser, ValueEnum};
+use clap::ValueEnum;
 use link::{Link, Received};
 use quad_ilc_core::config::{ClockMode, Config, ConfigError};
 use quad_ilc_core::hardware::MocapForward;
 use quad_ilc_core::math::GRAVITY;
 use quad_ilc_core::msg::{Command, VehicleLink};
-use quad_ilc_kit::{topic_options, topics, CommonArgs};
+use quad_ilc_kit::{service_args, topic_options, topics, CommonArgs};
 use quad_ilc_transport::{mono_ns, Publisher};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -69,12 +69,9 @@ impl Pattern {
     }
 }
 
-/// PX4 offboard bridge of quad-ilc.
-#[derive(Debug, Parser)]
-#[command(version, about)]
+/// The PX4 offboard bridge's own arguments.
+#[derive(Debug, clap::Args)]
 struct Args {
-    #[command(flatten)]
-    common: CommonArgs,
     /// MAVLink connection (overrides `mavlink.connection`), e.g. udpin:0.0.0.0:14540.
     #[arg(long)]
     connection: Option<String>,
@@ -101,9 +98,9 @@ struct Args {
 struct LinkLost;
 
 fn main() -> ExitCode {
-    let args = Args::parse();
+    let args = service_args!(Args);
     quad_ilc_kit::init_tracing();
-    match run_main(&args) {
+    match run_main(&args.common, &args.own) {
         Ok(()) => {
             tracing::info!("mavlink-bridge stopped");
             ExitCode::SUCCESS
@@ -119,9 +116,9 @@ fn main() -> ExitCode {
     }
 }
 
-fn run_main(args: &Args) -> anyhow::Result<()> {
+fn run_main(common: &CommonArgs, args: &Args) -> anyhow::Result<()> {
     quad_ilc_kit::exit_with_parent()?;
-    let mut cfg = quad_ilc_kit::load_config(&args.common)?;
+    let mut cfg = quad_ilc_kit::load_config(common)?;
     if let Some(c) = &args.connection {
         cfg.mavlink.connection = c.clone();
         cfg.mavlink.validate()?;
@@ -156,7 +153,7 @@ fn run_main(args: &Args) -> anyhow::Result<()> {
             cfg.mavlink.offboard_warmup_s
         );
     }
-    run(&cfg, args)
+    run(&cfg, common, args)
 }
 
 /// Where commands come from.
@@ -171,7 +168,7 @@ enum Source {
     },
 }
 
-fn run(cfg: &Config, args: &Args) -> anyhow::Result<()> {
+fn run(cfg: &Config, common: &CommonArgs, args: &Args) -> anyhow::Result<()> {
     let clock = ClockMode::RealTime;
     let start = Instant::now();
     let start_mono = mono_ns();
@@ -189,7 +186,7 @@ fn run(cfg: &Config, args: &Args) -> anyhow::Result<()> {
         bridge.request(Request::Offboard);
     }
 
-    let transport = quad_ilc_kit::open_transport("mavlink-bridge", &args.common)?;
+    let transport = quad_ilc_kit::open_transport("mavlink-bridge", common)?;
     let state_pub = transport.publisher(
         topics::VEHICLE_STATE,
         topic_options(topics::VEHICLE_STATE, clock),

@@ -1,15 +1,11 @@
 //! `mocap-feed`: the motion-capture process; see the library for what it does.
 
-use clap::Parser;
-use quad_ilc_kit::{service_main, CommonArgs};
+use quad_ilc_kit::{service_args, service_main};
 use std::process::ExitCode;
 
-/// Motion-capture feed of quad-ilc.
-#[derive(Debug, Parser)]
-#[command(version, about)]
+/// The mocap feed's own arguments.
+#[derive(Debug, clap::Args)]
 struct Args {
-    #[command(flatten)]
-    common: CommonArgs,
     /// Where the samples come from: `sim` (the simulated vehicle) or `natnet`
     /// (OptiTrack Motive). Overrides `launch.mocap_source`.
     #[arg(long)]
@@ -17,8 +13,8 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
+    let args = service_args!(Args);
     service_main("mocap-feed", &args.common, |kit| {
-        mocap_feed::run(&kit, args.source.as_deref())
+        mocap_feed::run(&kit, args.own.source.as_deref())
     })
 }

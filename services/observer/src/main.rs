@@ -1,18 +1,9 @@
 //! `observer`: the state-observer process; see the library for what it does.
 
-use clap::Parser;
-use quad_ilc_kit::{service_main, CommonArgs};
+use quad_ilc_kit::{service_args, service_main, NoArgs};
 use std::process::ExitCode;
 
-/// State observer of quad-ilc.
-#[derive(Debug, Parser)]
-#[command(version, about)]
-struct Args {
-    #[command(flatten)]
-    common: CommonArgs,
-}
-
 fn main() -> ExitCode {
-    let args = Args::parse();
+    let args = service_args!(NoArgs);
     service_main("observer", &args.common, |kit| observer::run(&kit))
 }

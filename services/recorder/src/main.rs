@@ -18,9 +18,8 @@
 //! before that, it writes what it has and prints `stopped messages=N lost=M`.
 
 use anyhow::Context;
-use clap::Parser;
 use quad_ilc_core::config::ClockMode;
-use quad_ilc_kit::{service_main, topic_options, topics, CommonArgs};
+use quad_ilc_kit::{service_args, service_main, topic_options, topics};
 use quad_ilc_recorder::order::Assembler;
 use quad_ilc_recorder::{Recorded, Recording, RecordingMeta, RecordingSummary, Stream};
 use quad_ilc_transport::{Message, Subscriber, Topic, Transport, TransportError};
@@ -31,12 +30,9 @@ use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-/// Recorder of quad-ilc runs (MCAP for Foxglove, CSV for PlotJuggler).
-#[derive(Debug, Parser)]
-#[command(version, about)]
+/// The recorder's own arguments (MCAP for Foxglove, CSV for PlotJuggler).
+#[derive(Debug, clap::Args)]
 struct Args {
-    #[command(flatten)]
-    common: CommonArgs,
     /// Output folder: recording.mcap and csv/ (created if missing).
     #[arg(long)]
     out: PathBuf,
@@ -54,9 +50,9 @@ struct Args {
 const TICK_BUFFER: usize = 1024;
 
 fn main() -> ExitCode {
-    let args = Args::parse();
+    let args = service_args!(Args);
     service_main("recorder", &args.common, |kit| {
-        run(&kit.cfg, &kit.transport, &args)
+        run(&kit.cfg, &kit.transport, &args.own)
     })
 }
 
