@@ -1,6 +1,7 @@
 //! The iteration-domain learning law of Sections III–IV and its schedule (V-B).
 //!
 //! - [`transfer_function`]: the nominal closed loop G(ω) of (18).
+//! - [`max_norm`]: the largest ‖E(kΩ0)‖ of an iteration.
 //! - [`update`]: P̄^{i+1}(kΩ0) = P̄^i(kΩ0) − γ^i G^{-1}(kΩ0) E^i(kΩ0), eq. (19).
 //! - [`StepSize`]: γ^i of (30), or a constant.
 //! - [`transfer_speed`]: eq. (29), the correction moved from speed λ1 to λ2.
@@ -21,6 +22,12 @@ use crate::msg::{
 use crate::validate::{check_range, ConfigError};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use std::f64::consts::PI;
+
+/// The largest of some norms ‖E(kΩ0)‖ (0 for none): the figure the learner
+/// logs and the recordings carry as `max_coefficient_norm_m`.
+pub fn max_norm(norms: &[f64]) -> f64 {
+    norms.iter().cloned().fold(0.0, f64::max)
+}
 
 /// G(ω) of eq. (18) for one axis: `1 / (1 − τ²ω² + 2jζτω)`.
 pub fn transfer_function(axis: AxisDynamics, omega: f64) -> Complex {
@@ -766,7 +773,7 @@ impl Learner {
                 correction: None,
             };
         }
-        let metric = error.norms().iter().cloned().fold(0.0, f64::max);
+        let metric = max_norm(&error.norms());
         if let Some(target) = self.divergence(metric, status.peak_error_m) {
             self.correction = target;
             self.step_scale *= self

@@ -5,7 +5,7 @@
 //! publishes, per period, a status (and, when an iteration completes, a new
 //! correction before it). It runs beside the control loop and never blocks it.
 
-use quad_ilc_core::learning::Learner;
+use quad_ilc_core::learning::{max_norm, Learner};
 use quad_ilc_core::maneuver::FigureEight;
 use quad_ilc_core::msg::{Event, SetpointSample};
 use quad_ilc_kit::{topics, ServiceKit};
@@ -77,7 +77,7 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
             let mut status = verdict.status;
             status.header.publish_mono_ns = now;
             if status.has(Event::Measured) {
-                let max = status.coefficient_norms.iter().cloned().fold(0.0, f64::max);
+                let max = max_norm(&status.coefficient_norms);
                 tracing::info!(
                     iteration = status.iteration,
                     lambda = status.lambda,

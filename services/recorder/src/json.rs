@@ -10,6 +10,7 @@
 //! carries the saturation flags and is written as `saturated`; the
 //! monotonic-clock stamps are left out when they are 0 (lockstep).
 
+pub use quad_ilc_core::learning::max_norm;
 use quad_ilc_core::msg::Event;
 use quad_ilc_core::msg::{
     Command, Correction, Header, LearnerStatus, MocapSample, SetpointSample, StateEstimate,
@@ -50,11 +51,8 @@ pub struct Vector3 {
 
 impl From<[f64; 3]> for Vector3 {
     fn from(a: [f64; 3]) -> Self {
-        Self {
-            x: Num(a[0]),
-            y: Num(a[1]),
-            z: Num(a[2]),
-        }
+        let [x, y, z] = a.map(Num);
+        Self { x, y, z }
     }
 }
 
@@ -79,12 +77,8 @@ pub struct Quaternion {
 
 impl From<[f64; 4]> for Quaternion {
     fn from(q: [f64; 4]) -> Self {
-        Self {
-            w: Num(q[0]),
-            x: Num(q[1]),
-            y: Num(q[2]),
-            z: Num(q[3]),
-        }
+        let [w, x, y, z] = q.map(Num);
+        Self { x, y, z, w }
     }
 }
 
@@ -96,6 +90,83 @@ impl From<Quaternion> for [f64; 4] {
 
 fn is_zero(v: &u64) -> bool {
     *v == 0
+}
+
+/// A field of a sample and its JSON form, converted exactly both ways.
+trait Field {
+    /// The JSON form.
+    type Json;
+    /// The JSON form of the field.
+    fn to_json(&self) -> Self::Json;
+    /// The field of a JSON form.
+    fn from_json(json: &Self::Json) -> Self;
+}
+
+impl Field for f64 {
+    type Json = Num;
+    fn to_json(&self) -> Num {
+        Num(*self)
+    }
+    fn from_json(json: &Num) -> Self {
+        json.0
+    }
+}
+
+/// Fields that convert through `From` by value (vectors, quaternions).
+macro_rules! field_via_from {
+    ($($t:ty => $json:ty),* $(,)?) => {
+        $(impl Field for $t {
+            type Json = $json;
+            fn to_json(&self) -> $json {
+                (*self).into()
+            }
+            fn from_json(json: &$json) -> Self {
+                (*json).into()
+            }
+        })*
+    };
+}
+
+field_via_from!([f64; 3] => Vector3, [f64; 4] => Quaternion, u32 => u32, u64 => u64, [u32; 3] => [u32; 3]);
+
+impl Field for Header {
+    type Json = HeaderJson;
+    fn to_json(&self) -> HeaderJson {
+        self.into()
+    }
+    fn from_json(json: &HeaderJson) -> Self {
+        json.into()
+    }
+}
+
+/// `From` both ways between a sample type and its JSON form. The fields
+/// named in the braces are the same in both, converted through [`Field`];
+/// `to_json`/`from_json` give the fields of the one side computed from the
+/// other, as expressions of the source `$s`.
+macro_rules! json_form {
+    (
+        $msg:ident <=> $json:ident, |$s:ident| { $($field:ident),* $(,)? }
+        to_json { $($jf:ident: $jv:expr),* $(,)? }
+        from_json { $($mf:ident: $mv:expr),* $(,)? }
+    ) => {
+        impl From<&$msg> for $json {
+            fn from($s: &$msg) -> Self {
+                Self {
+                    $($field: Field::to_json(&$s.$field),)*
+                    $($jf: $jv,)*
+                }
+            }
+        }
+
+        impl From<&$json> for $msg {
+            fn from($s: &$json) -> Self {
+                Self {
+                    $($field: Field::from_json(&$s.$field),)*
+                    $($mf: $mv,)*
+                }
+            }
+        }
+    };
 }
 
 /// [`Header`].
@@ -117,31 +188,9 @@ pub struct HeaderJson {
     pub publish_mono_ns: u64,
 }
 
-impl From<&Header> for HeaderJson {
-    fn from(h: &Header) -> Self {
-        Self {
-            seq: h.seq,
-            tick: h.tick,
-            time_s: Num(h.time_s),
-            capture_time_s: Num(h.capture_time_s),
-            origin_mono_ns: h.origin_mono_ns,
-            publish_mono_ns: h.publish_mono_ns,
-        }
-    }
-}
-
-impl From<&HeaderJson> for Header {
-    fn from(h: &HeaderJson) -> Self {
-        Header {
-            seq: h.seq,
-            tick: h.tick,
-            time_s: h.time_s.0,
-            capture_time_s: h.capture_time_s.0,
-            origin_mono_ns: h.origin_mono_ns,
-            publish_mono_ns: h.publish_mono_ns,
-        }
-    }
-}
+json_form!(Header <=> HeaderJson, |h| {
+    seq, tick, time_s, capture_time_s, origin_mono_ns, publish_mono_ns,
+} to_json {} from_json {});
 
 /// [`VehicleState`] (`quad_ilc.VehicleState`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -156,34 +205,9 @@ pub struct VehicleStateJson {
     pub failsafe: u32,
 }
 
-impl From<&VehicleState> for VehicleStateJson {
-    fn from(s: &VehicleState) -> Self {
-        Self {
-            header: (&s.header).into(),
-            position: s.position.into(),
-            velocity: s.velocity.into(),
-            attitude: s.attitude.into(),
-            body_rates: s.body_rates.into(),
-            thrust_mps2: Num(s.thrust_mps2),
-            failsafe: s.failsafe,
-        }
-    }
-}
-
-impl From<&VehicleStateJson> for VehicleState {
-    fn from(s: &VehicleStateJson) -> Self {
-        VehicleState {
-            header: (&s.header).into(),
-            position: s.position.into(),
-            velocity: s.velocity.into(),
-            attitude: s.attitude.into(),
-            body_rates: s.body_rates.into(),
-            thrust_mps2: s.thrust_mps2.0,
-            failsafe: s.failsafe,
-            reserved: 0,
-        }
-    }
-}
+json_form!(VehicleState <=> VehicleStateJson, |s| {
+    header, position, velocity, attitude, body_rates, thrust_mps2, failsafe,
+} to_json {} from_json { reserved: 0 });
 
 /// [`MocapSample`] (`quad_ilc.MocapSample`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -196,30 +220,9 @@ pub struct MocapJson {
     pub tracked: u32,
 }
 
-impl From<&MocapSample> for MocapJson {
-    fn from(s: &MocapSample) -> Self {
-        Self {
-            header: (&s.header).into(),
-            frame: s.frame,
-            position: s.position.into(),
-            attitude: s.attitude.into(),
-            tracked: s.tracked,
-        }
-    }
-}
-
-impl From<&MocapJson> for MocapSample {
-    fn from(s: &MocapJson) -> Self {
-        MocapSample {
-            header: (&s.header).into(),
-            frame: s.frame,
-            position: s.position.into(),
-            attitude: s.attitude.into(),
-            tracked: s.tracked,
-            reserved: 0,
-        }
-    }
-}
+json_form!(MocapSample <=> MocapJson, |s| {
+    header, frame, position, attitude, tracked,
+} to_json {} from_json { reserved: 0 });
 
 /// [`StateEstimate`] (`quad_ilc.StateEstimate`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -234,33 +237,9 @@ pub struct EstimateJson {
     pub initialised: u32,
 }
 
-impl From<&StateEstimate> for EstimateJson {
-    fn from(s: &StateEstimate) -> Self {
-        Self {
-            header: (&s.header).into(),
-            position: s.position.into(),
-            velocity: s.velocity.into(),
-            attitude: s.attitude.into(),
-            measurement_age_s: Num(s.measurement_age_s),
-            stale: s.stale,
-            initialised: s.initialised,
-        }
-    }
-}
-
-impl From<&EstimateJson> for StateEstimate {
-    fn from(s: &EstimateJson) -> Self {
-        StateEstimate {
-            header: (&s.header).into(),
-            position: s.position.into(),
-            velocity: s.velocity.into(),
-            attitude: s.attitude.into(),
-            measurement_age_s: s.measurement_age_s.0,
-            stale: s.stale,
-            initialised: s.initialised,
-        }
-    }
-}
+json_form!(StateEstimate <=> EstimateJson, |s| {
+    header, position, velocity, attitude, measurement_age_s, stale, initialised,
+} to_json {} from_json {});
 
 /// [`Command`] (`quad_ilc.Command`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -274,32 +253,9 @@ pub struct CommandJson {
     pub fallback: u32,
 }
 
-impl From<&Command> for CommandJson {
-    fn from(c: &Command) -> Self {
-        Self {
-            header: (&c.header).into(),
-            thrust_mps2: Num(c.thrust_mps2),
-            body_rates: c.body_rates.into(),
-            setpoint_position: c.setpoint_position.into(),
-            setpoint_velocity: c.setpoint_velocity.into(),
-            fallback: c.fallback,
-        }
-    }
-}
-
-impl From<&CommandJson> for Command {
-    fn from(c: &CommandJson) -> Self {
-        Command {
-            header: (&c.header).into(),
-            thrust_mps2: c.thrust_mps2.0,
-            body_rates: c.body_rates.into(),
-            setpoint_position: c.setpoint_position.into(),
-            setpoint_velocity: c.setpoint_velocity.into(),
-            fallback: c.fallback,
-            reserved: 0,
-        }
-    }
-}
+json_form!(Command <=> CommandJson, |c| {
+    header, thrust_mps2, body_rates, setpoint_position, setpoint_velocity, fallback,
+} to_json {} from_json { reserved: 0 });
 
 /// [`SetpointSample`] (`quad_ilc.SetpointSample`), with the tracking error
 /// `measured − nominal` added for plotting (ignored when read back).
@@ -334,44 +290,29 @@ pub fn tracking_error(s: &SetpointSample) -> [f64; 3] {
     ]
 }
 
-impl From<&SetpointSample> for SetpointJson {
-    fn from(s: &SetpointSample) -> Self {
-        let e = tracking_error(s);
-        Self {
-            header: (&s.header).into(),
-            period_index: s.period_index,
-            correction_iteration: s.correction_iteration,
-            period_start_s: Num(s.period_start_s),
-            time_in_period_s: Num(s.time_in_period_s),
-            lambda: Num(s.lambda),
-            nominal_position: s.nominal_position.into(),
-            setpoint_position: s.setpoint_position.into(),
-            measured_position: s.measured_position.into(),
-            measured_valid: s.measured_valid,
-            saturated: s.reserved,
-            error_m: e.into(),
-            error_norm_m: Num((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()),
-        }
-    }
+/// The Euclidean norm of a 3-vector.
+fn norm(e: [f64; 3]) -> f64 {
+    (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()
 }
 
-impl From<&SetpointJson> for SetpointSample {
-    fn from(s: &SetpointJson) -> Self {
-        SetpointSample {
-            header: (&s.header).into(),
-            period_index: s.period_index,
-            correction_iteration: s.correction_iteration,
-            period_start_s: s.period_start_s.0,
-            time_in_period_s: s.time_in_period_s.0,
-            lambda: s.lambda.0,
-            nominal_position: s.nominal_position.into(),
-            setpoint_position: s.setpoint_position.into(),
-            measured_position: s.measured_position.into(),
-            measured_valid: s.measured_valid,
-            reserved: s.saturated,
-        }
-    }
-}
+json_form!(SetpointSample <=> SetpointJson, |s| {
+    header,
+    period_index,
+    correction_iteration,
+    period_start_s,
+    time_in_period_s,
+    lambda,
+    nominal_position,
+    setpoint_position,
+    measured_position,
+    measured_valid,
+} to_json {
+    saturated: s.reserved,
+    error_m: tracking_error(s).into(),
+    error_norm_m: Num(norm(tracking_error(s))),
+} from_json {
+    reserved: s.saturated,
+});
 
 /// [`LearnerStatus`] (`quad_ilc.LearnerStatus`): the event bits spelled out,
 /// the norms ‖E(kΩ0)‖ for k = 0..=N only, and their maximum.
@@ -421,87 +362,55 @@ pub struct StatusJson {
     pub thrust_saturated_error_share: Num,
 }
 
-impl From<&LearnerStatus> for StatusJson {
-    fn from(s: &LearnerStatus) -> Self {
-        let n = (s.harmonics as usize).min(MAX_HARMONICS);
-        let norms: Vec<Num> = s.coefficient_norms[..=n].iter().map(|v| Num(*v)).collect();
-        let has = |e: Event| s.has(e);
-        Self {
-            header: (&s.header).into(),
-            period_index: s.period_index,
-            iteration: s.iteration,
-            events: s.events,
-            measured: has(Event::Measured),
-            updated: has(Event::Updated),
-            discarded: has(Event::Discarded),
-            speed_changed: has(Event::SpeedChanged),
-            finished: has(Event::Finished),
-            rolled_back: has(Event::RolledBack),
-            clipped: has(Event::Clipped),
-            saturated: has(Event::Saturated),
-            harmonics: s.harmonics,
-            lambda: Num(s.lambda),
-            period_s: Num(s.period_s),
-            step_size: Num(s.step_size),
-            max_coefficient_norm_m: Num(max_norm(&s.coefficient_norms[..=n])),
-            coefficient_norms_m: norms,
-            peak_error_m: Num(s.peak_error_m),
-            rms_error_m: Num(s.rms_error_m),
-            samples_used: s.samples_used,
-            samples_missing: s.samples_missing,
-            saturated_thrust: s.saturated_thrust,
-            saturated_tilt: s.saturated_tilt,
-            saturated_rates: s.saturated_rates,
-            clipped_total: s.clipped_total,
-            rolled_back_total: s.rolled_back_total,
-            z_update_held: s.z_update_held,
-            saturated_error_share: Num(s.saturated_error_share),
-            thrust_saturated_error_share: Num(s.thrust_saturated_error_share),
-        }
-    }
+/// The norms ‖E(kΩ0)‖ of a status for k = 0..=N.
+fn used_norms(s: &LearnerStatus) -> &[f64] {
+    &s.coefficient_norms[..=(s.harmonics as usize).min(MAX_HARMONICS)]
 }
 
-/// The largest of some norms (0 for none).
-pub fn max_norm(norms: &[f64]) -> f64 {
-    norms.iter().cloned().fold(0.0, f64::max)
+/// The norms of a status read back: those given (at most `MAX_HARMONICS + 1`), then 0.
+fn norms_of(json: &[Num]) -> [f64; MAX_HARMONICS + 1] {
+    let mut norms = [0.0; MAX_HARMONICS + 1];
+    for (k, v) in json.iter().take(MAX_HARMONICS + 1).enumerate() {
+        norms[k] = v.0;
+    }
+    norms
 }
 
-impl From<&StatusJson> for LearnerStatus {
-    fn from(s: &StatusJson) -> Self {
-        let mut out = LearnerStatus {
-            header: (&s.header).into(),
-            period_index: s.period_index,
-            iteration: s.iteration,
-            events: s.events,
-            harmonics: s.harmonics,
-            lambda: s.lambda.0,
-            period_s: s.period_s.0,
-            step_size: s.step_size.0,
-            peak_error_m: s.peak_error_m.0,
-            rms_error_m: s.rms_error_m.0,
-            samples_used: s.samples_used,
-            samples_missing: s.samples_missing,
-            saturated_thrust: s.saturated_thrust,
-            saturated_tilt: s.saturated_tilt,
-            saturated_rates: s.saturated_rates,
-            clipped_total: s.clipped_total,
-            rolled_back_total: s.rolled_back_total,
-            z_update_held: s.z_update_held,
-            saturated_error_share: s.saturated_error_share.0,
-            thrust_saturated_error_share: s.thrust_saturated_error_share.0,
-            ..LearnerStatus::default()
-        };
-        for (k, v) in s
-            .coefficient_norms_m
-            .iter()
-            .take(MAX_HARMONICS + 1)
-            .enumerate()
-        {
-            out.coefficient_norms[k] = v.0;
-        }
-        out
-    }
-}
+json_form!(LearnerStatus <=> StatusJson, |s| {
+    header,
+    period_index,
+    iteration,
+    events,
+    harmonics,
+    lambda,
+    period_s,
+    step_size,
+    peak_error_m,
+    rms_error_m,
+    samples_used,
+    samples_missing,
+    saturated_thrust,
+    saturated_tilt,
+    saturated_rates,
+    clipped_total,
+    rolled_back_total,
+    z_update_held,
+    saturated_error_share,
+    thrust_saturated_error_share,
+} to_json {
+    measured: s.has(Event::Measured),
+    updated: s.has(Event::Updated),
+    discarded: s.has(Event::Discarded),
+    speed_changed: s.has(Event::SpeedChanged),
+    finished: s.has(Event::Finished),
+    rolled_back: s.has(Event::RolledBack),
+    clipped: s.has(Event::Clipped),
+    saturated: s.has(Event::Saturated),
+    coefficient_norms_m: used_norms(s).iter().map(|v| Num(*v)).collect(),
+    max_coefficient_norm_m: Num(max_norm(used_norms(s))),
+} from_json {
+    coefficient_norms: norms_of(&s.coefficient_norms_m),
+});
 
 /// One coefficient P̄(kΩ0) of a correction, per axis, m.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
