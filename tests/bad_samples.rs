@@ -56,6 +56,16 @@ fn rt<T>(topic: Topic<T>) -> TopicOptions {
     topic_options(topic, ClockMode::RealTime)
 }
 
+/// A publisher of `topic` with the real-time settings.
+fn rt_publisher<T: Message>(t: &Transport, topic: Topic<T>) -> Publisher<T> {
+    t.publisher(topic, rt(topic)).unwrap()
+}
+
+/// A subscriber of `topic` with the real-time settings.
+fn rt_subscriber<T: Message>(t: &Transport, topic: Topic<T>) -> Subscriber<T> {
+    t.subscriber(topic, rt(topic)).unwrap()
+}
+
 fn mocap(tick: u64, x: f64) -> MocapSample {
     let t = tick as f64 * 0.005;
     MocapSample {
@@ -72,9 +82,7 @@ fn mocap(tick: u64, x: f64) -> MocapSample {
 fn observer_rejects_non_finite_mocap_samples() {
     let (prefix, dir) = support::unique("badmocap");
     let t = Transport::new("test", &prefix).unwrap();
-    let publisher = t
-        .publisher::<MocapSample>(topics::MOCAP, rt(topics::MOCAP))
-        .unwrap();
+    let publisher = rt_publisher::<MocapSample>(&t, topics::MOCAP);
     let estimates = t
         .subscriber::<StateEstimate>(topics::ESTIMATE, rt(topics::ESTIMATE).with_buffer_size(8))
         .unwrap();
@@ -115,22 +123,12 @@ fn observer_rejects_non_finite_mocap_samples() {
 fn controller_never_feeds_non_finite_estimates_to_the_control_law() {
     let (prefix, dir) = support::unique("badest");
     let t = Transport::new("test", &prefix).unwrap();
-    let publisher = t
-        .publisher::<StateEstimate>(topics::ESTIMATE, rt(topics::ESTIMATE))
-        .unwrap();
+    let publisher = rt_publisher::<StateEstimate>(&t, topics::ESTIMATE);
     // The controller waits for two command consumers and the learner's inputs.
-    let commands = t
-        .subscriber::<Command>(topics::COMMAND, rt(topics::COMMAND))
-        .unwrap();
-    let _commands2 = t
-        .subscriber::<Command>(topics::COMMAND, rt(topics::COMMAND))
-        .unwrap();
-    let _setpoints = t
-        .subscriber::<SetpointSample>(topics::SETPOINT, rt(topics::SETPOINT))
-        .unwrap();
-    let _periods = t
-        .subscriber::<PeriodBoundary>(topics::PERIOD, rt(topics::PERIOD))
-        .unwrap();
+    let commands = rt_subscriber::<Command>(&t, topics::COMMAND);
+    let _commands2 = rt_subscriber::<Command>(&t, topics::COMMAND);
+    let _setpoints = rt_subscriber::<SetpointSample>(&t, topics::SETPOINT);
+    let _periods = rt_subscriber::<PeriodBoundary>(&t, topics::PERIOD);
     let (controller, log) = service_reading("controller", &prefix, &dir, &publisher);
     let mut fallbacks = 0;
     for tick in 0..100u64 {

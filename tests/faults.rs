@@ -4,7 +4,7 @@ use quad_ilc_core::config::ClockMode;
 use quad_ilc_core::msg::VehicleState;
 use quad_ilc_kit::{topic_options, topics};
 use quad_ilc_test_support as support;
-use quad_ilc_transport::{mono_ns, Transport, Waiter};
+use quad_ilc_transport::{mono_ns, Message, Subscriber, Topic, Transport, Waiter};
 use std::path::PathBuf;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -60,6 +60,12 @@ impl Run {
     }
 }
 
+/// A subscriber of `topic` with the real-time settings.
+fn rt_subscriber<T: Message>(t: &Transport, topic: Topic<T>) -> Subscriber<T> {
+    t.subscriber(topic, topic_options(topic, ClockMode::RealTime))
+        .unwrap()
+}
+
 /// The first sample `recv` gives, waking on `waiter`; panics after `limit`.
 fn wait_sample<T>(
     waiter: &mut Waiter,
@@ -85,12 +91,7 @@ fn vehicle_flies_its_failsafe_when_the_controller_is_killed() {
         run.start(name);
     }
     let transport = Transport::new("test", &run.prefix).unwrap();
-    let states = transport
-        .subscriber::<VehicleState>(
-            topics::VEHICLE_STATE,
-            topic_options(topics::VEHICLE_STATE, ClockMode::RealTime),
-        )
-        .unwrap();
+    let states = rt_subscriber::<VehicleState>(&transport, topics::VEHICLE_STATE);
     run.start("plant-sim");
     let reactor = transport.reactor().unwrap();
     let mut waiter = reactor.waiter();
@@ -159,12 +160,7 @@ fn a_restarted_learner_resumes_from_the_correction_in_force() {
     use quad_ilc_core::msg::{Event, LearnerStatus};
     let mut run = Run::new("restart");
     let transport = Transport::new("test", &run.prefix).unwrap();
-    let statuses = transport
-        .subscriber::<LearnerStatus>(
-            topics::LEARNER_STATUS,
-            topic_options(topics::LEARNER_STATUS, ClockMode::RealTime),
-        )
-        .unwrap();
+    let statuses = rt_subscriber::<LearnerStatus>(&transport, topics::LEARNER_STATUS);
     for name in support::SERVICES {
         run.start(name);
     }

@@ -91,10 +91,8 @@ fn a_grandchild_that_outlives_its_parent_is_killed_with_the_group() {
 /// does) kills every process of the run, not only the launcher.
 #[test]
 fn dropping_the_guard_of_a_real_time_launch_kills_every_process_of_the_run() {
-    let (prefix, dir) = support::unique("guardrt");
-    let cfg = support::write_config(
-        &dir,
-        "rt.toml",
+    let (prefix, dir, cfg) = support::unique_with_config(
+        "guardrt",
         "[experiment]\niterations = 10000\n[launch]\nclock = \"real-time\"\n",
     );
     let launch = |out: &str, cfg: &std::path::Path| {

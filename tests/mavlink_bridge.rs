@@ -14,7 +14,7 @@ use quad_ilc_test_support as support;
 use quad_ilc_transport::{Subscriber, Transport};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 use support::{Guard, Signal};
 
@@ -471,19 +471,13 @@ fn a_lost_vehicle_heartbeat_stops_the_bridge_with_status_3() {
 
 #[test]
 fn the_bridge_refuses_lockstep_and_bad_config_with_status_2() {
-    let (prefix, dir) = support::unique("mavcfg");
-    let cfg = support::write_config(
-        &dir,
-        "lock.toml",
-        "[launch]\nvehicle = \"mavlink-bridge\"\n",
+    let (prefix, dir, cfg) =
+        support::unique_with_config("mavcfg", "[launch]\nvehicle = \"mavlink-bridge\"\n");
+    let out = support::run_with_config(
+        "mavlink-bridge",
+        &cfg,
+        &["--prefix", &prefix, "--connection", "udpout:127.0.0.1:9"],
     );
-    let out = Command::new(support::bin("mavlink-bridge"))
-        .arg("--config")
-        .arg(&cfg)
-        .args(["--prefix", &prefix, "--connection", "udpout:127.0.0.1:9"])
-        .stdout(Stdio::null())
-        .output()
-        .unwrap();
     assert_eq!(
         out.status.code(),
         Some(2),
@@ -496,11 +490,7 @@ fn the_bridge_refuses_lockstep_and_bad_config_with_status_2() {
         "bad.toml",
         "[mavlink]\nhover_thrust = 0.95\nmax_thrust = 0.9\n",
     );
-    let out = Command::new(support::bin("mavlink-bridge"))
-        .arg("--config")
-        .arg(&cfg)
-        .output()
-        .unwrap();
+    let out = support::run_with_config("mavlink-bridge", &cfg, &[]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("mavlink.hover_thrust"));
 }

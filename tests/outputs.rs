@@ -9,7 +9,7 @@ use quad_ilc_test_support as support;
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::time::Duration;
 use support::{assert_clean, Guard};
 
@@ -27,23 +27,14 @@ const CSV_FILES: [(&str, bool); 7] = [
 ];
 
 fn simulate(config: &Path, out: &Path, extra: &[&str]) -> Output {
-    Command::new(support::bin("quad-ilc"))
-        .args(["simulate", "--config"])
-        .arg(config)
-        .arg("--out")
-        .arg(out)
+    support::simulate_cmd(config, out)
         .args(extra)
         .output()
         .expect("simulate runs")
 }
 
 fn simulate_ok(config: &Path, out: &Path, extra: &[&str]) {
-    let o = simulate(config, out, extra);
-    assert!(
-        o.status.success(),
-        "simulate failed:\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    support::run_ok(support::simulate_cmd(config, out).args(extra));
 }
 
 fn launch(

@@ -12,18 +12,7 @@ use support::{assert_clean, launch_cmd, Guard, Signal};
 const SHORT_FIXED: &str = "[experiment]\nschedule = \"fixed\"\nlambda = 0.7\niterations = 3\n";
 
 fn simulate(config: &std::path::Path, out: &std::path::Path) -> Vec<u8> {
-    let status = Command::new(support::bin("quad-ilc"))
-        .args(["simulate", "--config"])
-        .arg(config)
-        .arg("--out")
-        .arg(out)
-        .output()
-        .expect("simulate runs");
-    assert!(
-        status.status.success(),
-        "{}",
-        String::from_utf8_lossy(&status.stderr)
-    );
+    support::run_ok(&mut support::simulate_cmd(config, out));
     std::fs::read(out.join("summary.json")).expect("summary")
 }
 
@@ -75,10 +64,8 @@ fn two_launches_at_once_do_not_interfere() {
 
 #[test]
 fn real_time_run_shows_the_error_falling() {
-    let (prefix, dir) = support::unique("rt");
-    let cfg = support::write_config(
-        &dir,
-        "rt.toml",
+    let (prefix, dir, cfg) = support::unique_with_config(
+        "rt",
         "[experiment]\nlambda = 0.7\niterations = 2\n[launch]\nclock = \"real-time\"\n",
     );
     let mut g = Guard::spawn(&mut launch_cmd(&cfg, &dir.join("out"), &prefix));
@@ -175,11 +162,7 @@ fn every_service_runs_on_its_own() {
     // A bad config is one line and exit code 2, for a service alone.
     let (_, dir) = support::unique("badcfg");
     let cfg = support::write_config(&dir, "bad.toml", "[plant]\nwobble = 1\n");
-    let out = Command::new(support::bin("observer"))
-        .arg("--config")
-        .arg(&cfg)
-        .output()
-        .unwrap();
+    let out = support::run_with_config("observer", &cfg, &[]);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     let lines: Vec<_> = err.lines().filter(|l| l.contains("error")).collect();

@@ -24,18 +24,7 @@ fn python_mcap_reads_every_channel_and_the_numbers_of_summary_json() {
     let (_, dir) = support::unique("rec-py");
     let cfg = support::write_config(&dir, "short.toml", SHORT_FIXED);
     let out = dir.join("sim");
-    let run = Command::new(support::bin("quad-ilc"))
-        .args(["simulate", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .expect("quad-ilc runs");
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    support::run_ok(&mut support::simulate_cmd(&cfg, &out));
 
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/read_recording.py");
     let read = Command::new("python3")

@@ -2,7 +2,7 @@
 //! files, and the files iceoryx2 keeps for a prefix.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Output};
 use std::sync::atomic::{AtomicU32, Ordering};
 
 /// Folder of the binaries: `$QUAD_ILC_BIN_DIR`, else `target/release` next to
@@ -49,6 +49,46 @@ pub fn unique(tag: &str) -> (String, PathBuf) {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("temp dir");
     (prefix, dir)
+}
+
+/// [`unique`], with the configuration `text` written into the folder as
+/// `config.toml`: (prefix, folder, config file).
+pub fn unique_with_config(tag: &str, text: &str) -> (String, PathBuf, PathBuf) {
+    let (prefix, dir) = unique(tag);
+    let config = write_config(&dir, "config.toml", text);
+    (prefix, dir, config)
+}
+
+/// Runs `cmd` to its end and asserts that it succeeded (its stderr in the
+/// message); returns its output.
+pub fn run_ok(cmd: &mut Command) -> Output {
+    let output = cmd.output().expect("the command starts");
+    assert!(
+        output.status.success(),
+        "{cmd:?} failed:\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    output
+}
+
+/// The command `quad-ilc simulate --config <config> --out <out>`.
+pub fn simulate_cmd(config: &Path, out: &Path) -> Command {
+    let mut cmd = Command::new(bin("quad-ilc"));
+    cmd.args(["simulate", "--config"])
+        .arg(config)
+        .arg("--out")
+        .arg(out);
+    cmd
+}
+
+/// Runs the binary `name` with `--config <config>` and `args` to its end.
+pub fn run_with_config(name: &str, config: &Path, args: &[&str]) -> Output {
+    Command::new(bin(name))
+        .arg("--config")
+        .arg(config)
+        .args(args)
+        .output()
+        .expect("the binary starts")
 }
 
 /// Writes a config file into `dir`.

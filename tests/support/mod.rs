@@ -10,7 +10,10 @@ mod guard;
 mod lines;
 mod procs;
 
-pub use files::{bin, bin_dir, iceoryx_files, launch_cmd, unique, write_config};
+pub use files::{
+    bin, bin_dir, iceoryx_files, launch_cmd, run_ok, run_with_config, simulate_cmd, unique,
+    unique_with_config, write_config,
+};
 pub use guard::Guard;
 pub use lines::Lines;
 pub use nix::sys::signal::Signal;
