@@ -1,9 +1,12 @@
 //! SIGTERM ends a wait through the one shutdown path. Alone in its test binary:
 //! the shutdown state is process-wide and stays set once requested.
 
+mod common;
+
+use common::open_subscriber;
 use nix::sys::signal::{raise, Signal};
 use quad_ilc_core::msg::Command;
-use quad_ilc_transport::{shutdown_requested, Topic, TopicOptions, Transport};
+use quad_ilc_transport::{shutdown_requested, Topic, Transport};
 use std::time::Duration;
 
 /// The `command` topic.
@@ -15,9 +18,7 @@ fn sigterm_ends_the_wait_with_shutdown() {
     // Creating the transport installs the handlers: without them the SIGTERM
     // below would kill this test process.
     let transport = Transport::new("controller", &prefix).unwrap();
-    let commands = transport
-        .subscriber(COMMAND, TopicOptions::default())
-        .unwrap();
+    let commands = open_subscriber(&transport, COMMAND);
     let reactor = transport.reactor().unwrap();
     let mut waiter = reactor.waiter();
     waiter.attach(&commands).unwrap();

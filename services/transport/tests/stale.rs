@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::unique_prefix;
+use common::{open_publisher, open_subscriber, unique_prefix};
 use iceoryx2::config::Config;
 use iceoryx2::prelude::*;
 use quad_ilc_core::msg::Command;
@@ -27,12 +27,8 @@ fn doomed_child() {
         return;
     };
     let transport = Transport::new("doomed", &prefix).unwrap();
-    let publisher = transport
-        .publisher(COMMAND, TopicOptions::default())
-        .unwrap();
-    let _subscriber = transport
-        .subscriber(COMMAND, TopicOptions::default())
-        .unwrap();
+    let publisher = open_publisher(&transport, COMMAND);
+    let _subscriber = open_subscriber(&transport, COMMAND);
     publisher.send(&Command::default()).unwrap();
     println!("READY");
     std::io::stdout().flush().unwrap();

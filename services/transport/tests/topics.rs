@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::unique_prefix;
+use common::{open_publisher, open_subscriber, unique_prefix};
 use quad_ilc_core::msg::{Command, Header, StateEstimate};
 use quad_ilc_transport::{mono_ns, Overflow, Topic, TopicOptions, Transport, TransportError};
 use std::time::Duration;
@@ -42,10 +42,8 @@ fn command_round_trip_between_two_transports() {
     let prefix = unique_prefix("round_trip");
     let controller = Transport::new("controller", &prefix).unwrap();
     let plant = Transport::new("plant-sim", &prefix).unwrap();
-    let commands_in = plant.subscriber(COMMAND, TopicOptions::default()).unwrap();
-    let commands_out = controller
-        .publisher(COMMAND, TopicOptions::default())
-        .unwrap();
+    let commands_in = open_subscriber(&plant, COMMAND);
+    let commands_out = open_publisher(&controller, COMMAND);
 
     let reactor = plant.reactor().unwrap();
     let mut waiter = reactor.waiter();
@@ -75,9 +73,7 @@ fn send_estimate_later(
 ) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
         let transport = Transport::new("controller", &prefix).unwrap();
-        let publisher = transport
-            .publisher(ESTIMATE, TopicOptions::default())
-            .unwrap();
+        let publisher = open_publisher(&transport, ESTIMATE);
         std::thread::sleep(Duration::from_millis(100));
         let estimate = StateEstimate {
             header: Header::new(1, 1, 0.002, 0.0),
@@ -92,9 +88,7 @@ fn send_estimate_later(
 fn waiter_wakes_when_a_sample_arrives_and_does_not_wake_again() {
     let prefix = unique_prefix("wake");
     let observer = Transport::new("observer", &prefix).unwrap();
-    let estimates = observer
-        .subscriber(ESTIMATE, TopicOptions::default())
-        .unwrap();
+    let estimates = open_subscriber(&observer, ESTIMATE);
     let reactor = observer.reactor().unwrap();
     let mut waiter = reactor.waiter();
     let key = waiter.attach(&estimates).unwrap();
@@ -122,9 +116,7 @@ fn sample_of_a_publisher_that_leaves_at_once_is_not_lost() {
     // connects (assumes this thread runs within the sender's 100 ms delay).
     let prefix = unique_prefix("leave_at_once");
     let observer = Transport::new("observer", &prefix).unwrap();
-    let estimates = observer
-        .subscriber(ESTIMATE, TopicOptions::default())
-        .unwrap();
+    let estimates = open_subscriber(&observer, ESTIMATE);
     let reactor = observer.reactor().unwrap();
     let mut waiter = reactor.waiter();
     let key = waiter.attach(&estimates).unwrap();
@@ -142,9 +134,7 @@ fn sample_of_a_publisher_that_leaves_at_once_is_not_lost() {
 fn deadline_is_reported_when_nothing_arrives() {
     let prefix = unique_prefix("deadline");
     let controller = Transport::new("controller", &prefix).unwrap();
-    let estimates = controller
-        .subscriber(ESTIMATE, TopicOptions::default())
-        .unwrap();
+    let estimates = open_subscriber(&controller, ESTIMATE);
     let reactor = controller.reactor().unwrap();
     let mut waiter = reactor.waiter();
     let key = waiter
@@ -161,12 +151,8 @@ fn deadline_is_reported_when_nothing_arrives() {
 fn deadline_is_not_reported_while_data_flows() {
     let prefix = unique_prefix("deadline_ok");
     let transport = Transport::new("controller", &prefix).unwrap();
-    let estimates = transport
-        .subscriber(ESTIMATE, TopicOptions::default())
-        .unwrap();
-    let publisher = transport
-        .publisher(ESTIMATE, TopicOptions::default())
-        .unwrap();
+    let estimates = open_subscriber(&transport, ESTIMATE);
+    let publisher = open_publisher(&transport, ESTIMATE);
     let reactor = transport.reactor().unwrap();
     let mut waiter = reactor.waiter();
     // A generous deadline: the test only checks that fresh data is not stale.
@@ -204,9 +190,9 @@ fn different_prefixes_do_not_see_each_other() {
     let prefix_b = unique_prefix("isolation_b");
     let a = Transport::new("controller", &prefix_a).unwrap();
     let b = Transport::new("plant-sim", &prefix_b).unwrap();
-    let sub_a = a.subscriber(COMMAND, TopicOptions::default()).unwrap();
-    let sub_b = b.subscriber(COMMAND, TopicOptions::default()).unwrap();
-    let pub_a = a.publisher(COMMAND, TopicOptions::default()).unwrap();
+    let sub_a = open_subscriber(&a, COMMAND);
+    let sub_b = open_subscriber(&b, COMMAND);
+    let pub_a = open_publisher(&a, COMMAND);
 
     assert_eq!(pub_a.send(&command(1)).unwrap(), 1);
     assert_eq!(pub_a.subscriber_count(), 1);
@@ -241,9 +227,7 @@ fn incompatible_layout_is_an_error_naming_the_topic() {
     let prefix = unique_prefix("layout");
     let new_build = Transport::new("controller", &prefix).unwrap();
     let old_build = Transport::new("plant-sim", &prefix).unwrap();
-    let _publisher = new_build
-        .publisher(COMMAND, TopicOptions::default())
-        .unwrap();
+    let _publisher = open_publisher(&new_build, COMMAND);
 
     let err = old_build
         .subscriber(
@@ -264,9 +248,7 @@ fn incompatible_layout_is_an_error_naming_the_topic() {
 fn mismatched_overflow_is_an_error() {
     let prefix = unique_prefix("overflow_mismatch");
     let transport = Transport::new("observer", &prefix).unwrap();
-    let _blocking = transport
-        .publisher(ESTIMATE, TopicOptions::default())
-        .unwrap();
+    let _blocking = open_publisher(&transport, ESTIMATE);
     let err = transport
         .subscriber(
             ESTIMATE,
@@ -366,16 +348,12 @@ fn history_reaches_a_late_subscriber_at_the_next_send() {
 fn a_leaving_publisher_is_reported() {
     let prefix = unique_prefix("publisher_left");
     let transport = Transport::new("controller", &prefix).unwrap();
-    let subscriber = transport
-        .subscriber(COMMAND, TopicOptions::default())
-        .unwrap();
+    let subscriber = open_subscriber(&transport, COMMAND);
     let reactor = transport.reactor().unwrap();
     let mut waiter = reactor.waiter();
     let key = waiter.attach(&subscriber).unwrap();
 
-    let publisher = transport
-        .publisher(COMMAND, TopicOptions::default())
-        .unwrap();
+    let publisher = open_publisher(&transport, COMMAND);
     drop(publisher);
     let wake = waiter.wait(PATIENCE).unwrap();
     assert!(wake.publisher_left(key), "{wake:?}");
@@ -385,12 +363,8 @@ fn a_leaving_publisher_is_reported() {
 fn spin_finds_data_without_blocking() {
     let prefix = unique_prefix("spin");
     let transport = Transport::new("bench", &prefix).unwrap();
-    let subscriber = transport
-        .subscriber(COMMAND, TopicOptions::default())
-        .unwrap();
-    let publisher = transport
-        .publisher(COMMAND, TopicOptions::default())
-        .unwrap();
+    let subscriber = open_subscriber(&transport, COMMAND);
+    let publisher = open_publisher(&transport, COMMAND);
     let reactor = transport.reactor().unwrap();
     let mut waiter = reactor.waiter();
     waiter.set_spin(Duration::from_micros(200));
