@@ -80,6 +80,18 @@ fn subscribe<T: Message>(
     Ok(transport.subscriber(topic, base)?)
 }
 
+/// Hands every sample waiting on `subscriber` to the assembler.
+fn drain<T: Message>(
+    subscriber: &Subscriber<T>,
+    wrap: fn(T) -> Recorded,
+    assembler: &mut Assembler,
+) -> Result<(), TransportError> {
+    while let Some(s) = subscriber.try_recv()? {
+        assembler.push(wrap(s));
+    }
+    Ok(())
+}
+
 enum ToWriter {
     Samples(Vec<Recorded>),
     Lost([u64; 7]),
@@ -169,27 +181,13 @@ fn run(
         let wake = waiter.wait(Duration::from_millis(100))?;
         // Tick streams before the learner's: a status of tick k is published
         // before the command of tick k (see `order`).
-        while let Some(s) = state.try_recv()? {
-            assembler.push(Recorded::State(s));
-        }
-        while let Some(s) = mocap.try_recv()? {
-            assembler.push(Recorded::Mocap(s));
-        }
-        while let Some(s) = estimate.try_recv()? {
-            assembler.push(Recorded::Estimate(s));
-        }
-        while let Some(s) = command.try_recv()? {
-            assembler.push(Recorded::Command(s));
-        }
-        while let Some(s) = setpoint.try_recv()? {
-            assembler.push(Recorded::Setpoint(s));
-        }
-        while let Some(s) = correction.try_recv()? {
-            assembler.push(Recorded::Correction(s));
-        }
-        while let Some(s) = status.try_recv()? {
-            assembler.push(Recorded::Status(s));
-        }
+        drain(&state, Recorded::State, &mut assembler)?;
+        drain(&mocap, Recorded::Mocap, &mut assembler)?;
+        drain(&estimate, Recorded::Estimate, &mut assembler)?;
+        drain(&command, Recorded::Command, &mut assembler)?;
+        drain(&setpoint, Recorded::Setpoint, &mut assembler)?;
+        drain(&correction, Recorded::Correction, &mut assembler)?;
+        drain(&status, Recorded::Status, &mut assembler)?;
         if let Some((tx, _)) = &writer {
             assembler.pop_ready(&mut batch);
             if !batch.is_empty() {
