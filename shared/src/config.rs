@@ -15,6 +15,23 @@ use serde::{Deserialize, Serialize};
 
 pub use crate::validate::{check_range, ConfigError};
 
+/// Checks that `ratio` of two rates is a whole number, at least 1; else the
+/// error of `key` says `what` and the rate given (`rate`).
+fn check_whole_ratio(
+    key: &str,
+    ratio: f64,
+    what: std::fmt::Arguments,
+    rate: f64,
+) -> Result<(), ConfigError> {
+    if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
+        return Err(ConfigError::Invalid {
+            key: key.into(),
+            reason: format!("{what} (got {rate})"),
+        });
+    }
+    Ok(())
+}
+
 /// The dotted key (`section.key`) of the TOML line containing byte `at`, if any.
 fn key_at(text: &str, at: usize) -> Option<String> {
     let start = text[..at].rfind('\n').map_or(0, |i| i + 1);
@@ -300,26 +317,19 @@ impl Config {
             0.1,
             3600.0,
         )?;
-        let ratio = self.plant.rate_hz / self.experiment.control_rate_hz;
-        if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
-            return Err(ConfigError::Invalid {
-                key: "plant.rate_hz".into(),
-                reason: format!(
-                    "must be an integer multiple of experiment.control_rate_hz = {} (got {})",
-                    self.experiment.control_rate_hz, self.plant.rate_hz
-                ),
-            });
-        }
-        let ratio = self.experiment.control_rate_hz / self.mocap.rate_hz;
-        if (ratio - ratio.round()).abs() > 1e-9 || ratio < 1.0 {
-            return Err(ConfigError::Invalid {
-                key: "mocap.rate_hz".into(),
-                reason: format!(
-                    "must divide experiment.control_rate_hz = {} (got {})",
-                    self.experiment.control_rate_hz, self.mocap.rate_hz
-                ),
-            });
-        }
+        let control = self.experiment.control_rate_hz;
+        check_whole_ratio(
+            "plant.rate_hz",
+            self.plant.rate_hz / control,
+            format_args!("must be an integer multiple of experiment.control_rate_hz = {control}"),
+            self.plant.rate_hz,
+        )?;
+        check_whole_ratio(
+            "mocap.rate_hz",
+            control / self.mocap.rate_hz,
+            format_args!("must divide experiment.control_rate_hz = {control}"),
+            self.mocap.rate_hz,
+        )?;
         Ok(())
     }
 

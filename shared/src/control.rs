@@ -199,6 +199,11 @@ mod tests {
         PositionController::new(ControllerConfig::default())
     }
 
+    /// The output for a level vehicle at rest at the origin, set point `setpoint`.
+    fn level_at_rest(setpoint: Vec3) -> ControlOutput {
+        ctl().compute(&setpoint, &Vec3::zeros(), &Vec3::zeros(), &Mat3::identity())
+    }
+
     #[test]
     fn hover_at_set_point_commands_g_and_no_rates() {
         let out = ctl().compute(
@@ -231,12 +236,7 @@ mod tests {
         // 0.1225 m behind in x at rest: p̈̂1 = 0.1225/0.1225 = 1 m/s²; level R = I,
         // a = g; R̂13 = 1/g; Ṙ13 = (1/g)/0.04; (9) with R = I: ω_y = −(−R11)·… :
         // ω_x = R21·Ṙ13 − R11·Ṙ23 = 0, ω_y = R22·Ṙ13 − R12·Ṙ23 = Ṙ13.
-        let out = ctl().compute(
-            &Vec3::new(0.1225, 0.0, 0.0),
-            &Vec3::zeros(),
-            &Vec3::zeros(),
-            &Mat3::identity(),
-        );
+        let out = level_at_rest(Vec3::new(0.1225, 0.0, 0.0));
         assert!((out.desired_acceleration.x - 1.0).abs() < 1e-12);
         let r13_dot = (1.0 / GRAVITY) / 0.04;
         assert!(out.body_rates.x.abs() < 1e-12);
@@ -266,12 +266,7 @@ mod tests {
 
     #[test]
     fn outputs_are_clamped_to_eq3_eq4() {
-        let out = ctl().compute(
-            &Vec3::new(50.0, 0.0, 50.0),
-            &Vec3::zeros(),
-            &Vec3::zeros(),
-            &Mat3::identity(),
-        );
+        let out = level_at_rest(Vec3::new(50.0, 0.0, 50.0));
         assert_eq!(out.thrust, 20.0);
         assert!(out
             .body_rates

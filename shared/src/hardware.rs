@@ -351,6 +351,12 @@ impl NatNetConfig {
 mod tests {
     use super::*;
 
+    /// Asserts that a validation failed with an error naming `what`.
+    fn assert_refused(result: Result<(), ConfigError>, what: &str) {
+        let err = result.expect_err(what).to_string();
+        assert!(err.contains(what), "{err}");
+    }
+
     #[test]
     fn defaults_are_valid() {
         MavlinkConfig::default().validate().unwrap();
@@ -365,11 +371,7 @@ mod tests {
             max_thrust: 0.8,
             ..MavlinkConfig::default()
         };
-        assert!(cfg
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .contains("hover_thrust"));
+        assert_refused(cfg.validate(), "hover_thrust");
     }
 
     #[test]
@@ -378,11 +380,7 @@ mod tests {
             connection: "udp://x".into(),
             ..MavlinkConfig::default()
         };
-        assert!(cfg
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .contains("mavlink.connection"));
+        assert_refused(cfg.validate(), "mavlink.connection");
         for v in ["2.9", "4", "x.1", "5.0"] {
             let cfg = NatNetConfig {
                 stream_version: v.into(),
@@ -394,10 +392,6 @@ mod tests {
             multicast_group: "10.0.0.1".into(),
             ..NatNetConfig::default()
         };
-        assert!(cfg
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .contains("multicast_group"));
+        assert_refused(cfg.validate(), "multicast_group");
     }
 }
