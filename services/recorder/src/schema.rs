@@ -26,43 +26,48 @@ fn time_schema(description: &str) -> Value {
     })
 }
 
+/// Number properties `{"x": {"type": "number", "description": "x <what>"}, …}`
+/// for the components `names`, in order.
+fn components(names: &[&str], what: &str) -> Value {
+    Value::Object(
+        names
+            .iter()
+            .map(|n| {
+                let description = format!("{n} {what}");
+                (
+                    n.to_string(),
+                    json!({"type": "number", "description": description}),
+                )
+            })
+            .collect(),
+    )
+}
+
 fn foxglove_vector3(title: &str, description: &str) -> Value {
-    json!({
-        "title": title,
-        "description": description,
-        "type": "object",
-        "properties": {
-            "x": {"type": "number", "description": "x coordinate length"},
-            "y": {"type": "number", "description": "y coordinate length"},
-            "z": {"type": "number", "description": "z coordinate length"}
-        }
-    })
+    object(
+        title,
+        description,
+        components(&["x", "y", "z"], "coordinate length"),
+    )
 }
 
 fn foxglove_quaternion(description: &str) -> Value {
-    json!({
-        "title": "foxglove.Quaternion",
-        "description": description,
-        "type": "object",
-        "properties": {
-            "x": {"type": "number", "description": "x value"},
-            "y": {"type": "number", "description": "y value"},
-            "z": {"type": "number", "description": "z value"},
-            "w": {"type": "number", "description": "w value"}
-        }
-    })
+    object(
+        "foxglove.Quaternion",
+        description,
+        components(&["x", "y", "z", "w"], "value"),
+    )
 }
 
 fn foxglove_pose(description: &str) -> Value {
-    json!({
-        "title": "foxglove.Pose",
-        "description": description,
-        "type": "object",
-        "properties": {
+    object(
+        "foxglove.Pose",
+        description,
+        json!({
             "position": foxglove_vector3("foxglove.Vector3", "Point denoting position in 3D space"),
             "orientation": foxglove_quaternion("Quaternion denoting orientation in 3D space")
-        }
-    })
+        }),
+    )
 }
 
 /// `foxglove.PoseInFrame`.
