@@ -359,14 +359,7 @@ impl Bridge {
                     f64::from(a.q3),
                     f64::from(a.q4),
                 ));
-                let rates = Vec3::new(
-                    f64::from(a.rollspeed),
-                    f64::from(a.pitchspeed),
-                    f64::from(a.yawspeed),
-                );
-                self.report.attitude =
-                    Some((frames::q_enu_flu(&q_ned), frames::flu_from_frd(&rates)));
-                Some(self.vehicle_state(now))
+                Some(self.on_attitude(q_ned, [a.rollspeed, a.pitchspeed, a.yawspeed], now))
             }
             MavMessage::ATTITUDE(a) => {
                 let q_ned = frames::q_from_euler_ned(
@@ -374,14 +367,7 @@ impl Bridge {
                     f64::from(a.pitch),
                     f64::from(a.yaw),
                 );
-                let rates = Vec3::new(
-                    f64::from(a.rollspeed),
-                    f64::from(a.pitchspeed),
-                    f64::from(a.yawspeed),
-                );
-                self.report.attitude =
-                    Some((frames::q_enu_flu(&q_ned), frames::flu_from_frd(&rates)));
-                Some(self.vehicle_state(now))
+                Some(self.on_attitude(q_ned, [a.rollspeed, a.pitchspeed, a.yawspeed], now))
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
                 let pos = Vec3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z));
@@ -699,6 +685,14 @@ impl Bridge {
             .push(MavMessage::COMMAND_LONG(p.command.clone()));
     }
 
+    /// Takes an attitude report, `q_ned` (FRD body to NED) and the FRD body
+    /// rates as PX4 sends them, rad/s; returns the new vehicle state.
+    fn on_attitude(&mut self, q_ned: Quat, rates_frd: [f32; 3], now: f64) -> VehicleState {
+        let rates = Vec3::from(rates_frd.map(f64::from));
+        self.report.attitude = Some((frames::q_enu_flu(&q_ned), frames::flu_from_frd(&rates)));
+        self.vehicle_state(now)
+    }
+
     /// The vehicle's state as reported by it, in the project's frames.
     /// Unknown parts are NaN; `thrust_mps2` is the last thrust commanded (after clamping).
     pub fn vehicle_state(&mut self, now: f64) -> VehicleState {
@@ -812,22 +806,24 @@ mod tests {
         }
     }
 
+    /// The data of the messages of one kind in `out`, in order.
+    macro_rules! of_kind {
+        ($out:expr, $kind:ident) => {
+            $out.iter()
+                .filter_map(|m| match m {
+                    MavMessage::$kind(data) => Some(data.clone()),
+                    _ => None,
+                })
+                .collect()
+        };
+    }
+
     fn setpoints(out: &[MavMessage]) -> Vec<SET_ATTITUDE_TARGET_DATA> {
-        out.iter()
-            .filter_map(|m| match m {
-                MavMessage::SET_ATTITUDE_TARGET(s) => Some(s.clone()),
-                _ => None,
-            })
-            .collect()
+        of_kind!(out, SET_ATTITUDE_TARGET)
     }
 
     fn commands(out: &[MavMessage]) -> Vec<COMMAND_LONG_DATA> {
-        out.iter()
-            .filter_map(|m| match m {
-                MavMessage::COMMAND_LONG(c) => Some(c.clone()),
-                _ => None,
-            })
-            .collect()
+        of_kind!(out, COMMAND_LONG)
     }
 
     fn connected() -> Bridge {
