@@ -126,55 +126,44 @@ struct Reader<'a> {
     buf: &'a [u8],
     at: usize,
     section: &'static str,
+    /// Every section's count is followed by its byte count (4.1+).
+    sizes: bool,
+}
+
+/// `fn i32(&mut self) -> Result<i32, DecodeError>` and so on: the next value
+/// of each type, little endian.
+macro_rules! le_readers {
+    ($($t:ident),*) => {
+        $(fn $t(&mut self) -> Result<$t, DecodeError> {
+            self.bytes().map($t::from_le_bytes)
+        })*
+    };
 }
 
 impl<'a> Reader<'a> {
-    fn take(&mut self, n: usize) -> Result<&'a [u8], DecodeError> {
-        match self.buf.get(self.at..self.at + n) {
-            Some(s) => {
-                self.at += n;
-                Ok(s)
-            }
-            None => Err(DecodeError::Truncated {
-                section: self.section,
-                offset: self.at,
-                len: self.buf.len(),
-            }),
+    fn truncated(&self) -> DecodeError {
+        DecodeError::Truncated {
+            section: self.section,
+            offset: self.at,
+            len: self.buf.len(),
         }
+    }
+    fn take(&mut self, n: usize) -> Result<&'a [u8], DecodeError> {
+        let s = self
+            .buf
+            .get(self.at..self.at + n)
+            .ok_or_else(|| self.truncated())?;
+        self.at += n;
+        Ok(s)
     }
     fn skip(&mut self, n: usize) -> Result<(), DecodeError> {
         self.take(n).map(|_| ())
     }
-    fn i16(&mut self) -> Result<i16, DecodeError> {
-        Ok(i16::from_le_bytes(
-            self.take(2)?.try_into().unwrap_or([0; 2]),
-        ))
+    /// The next `N` bytes.
+    fn bytes<const N: usize>(&mut self) -> Result<[u8; N], DecodeError> {
+        Ok(self.take(N)?.try_into().unwrap_or([0; N]))
     }
-    fn i32(&mut self) -> Result<i32, DecodeError> {
-        Ok(i32::from_le_bytes(
-            self.take(4)?.try_into().unwrap_or([0; 4]),
-        ))
-    }
-    fn u32(&mut self) -> Result<u32, DecodeError> {
-        Ok(u32::from_le_bytes(
-            self.take(4)?.try_into().unwrap_or([0; 4]),
-        ))
-    }
-    fn u64(&mut self) -> Result<u64, DecodeError> {
-        Ok(u64::from_le_bytes(
-            self.take(8)?.try_into().unwrap_or([0; 8]),
-        ))
-    }
-    fn f32(&mut self) -> Result<f32, DecodeError> {
-        Ok(f32::from_le_bytes(
-            self.take(4)?.try_into().unwrap_or([0; 4]),
-        ))
-    }
-    fn f64(&mut self) -> Result<f64, DecodeError> {
-        Ok(f64::from_le_bytes(
-            self.take(8)?.try_into().unwrap_or([0; 8]),
-        ))
-    }
+    le_readers!(i16, u16, i32, u32, u64, f32, f64);
     /// A count, checked for plausibility against the bytes left (`min_size` per item).
     fn count(&mut self, min_size: usize) -> Result<usize, DecodeError> {
         let n = self.i32()?;
@@ -187,16 +176,27 @@ impl<'a> Reader<'a> {
         }
         Ok(n as usize)
     }
+    /// The start of the section `name`: its count (see [`Reader::count`]),
+    /// then its byte count where the version has one (skipped).
+    fn section(&mut self, name: &'static str, min_size: usize) -> Result<usize, DecodeError> {
+        self.section = name;
+        let n = self.count(min_size)?;
+        if self.sizes {
+            self.skip(4)?;
+        }
+        Ok(n)
+    }
+    /// A count, then that many items of `size` bytes (skipped).
+    fn skip_items(&mut self, size: usize) -> Result<(), DecodeError> {
+        let n = self.count(size)?;
+        self.skip(size * n)
+    }
     /// A null-terminated string (skipped).
     fn skip_cstr(&mut self) -> Result<(), DecodeError> {
         let rest = self.buf.get(self.at..).unwrap_or(&[]);
         match rest.iter().position(|&b| b == 0) {
             Some(n) => self.skip(n + 1),
-            None => Err(DecodeError::Truncated {
-                section: self.section,
-                offset: self.at,
-                len: self.buf.len(),
-            }),
+            None => Err(self.truncated()),
         }
     }
     fn rigid_body(&mut self) -> Result<RigidBody, DecodeError> {
@@ -221,13 +221,17 @@ const RIGID_BODY_BYTES: usize = 4 + 12 + 16 + 4 + 2;
 /// Decodes one NatNet packet of bitstream `version` (major, minor, 3.0–4.x).
 /// Returns `Ok(None)` for messages other than a frame of data.
 pub fn decode_packet(packet: &[u8], version: (u8, u8)) -> Result<Option<Frame>, DecodeError> {
+    let (major, minor) = version;
+    // 4.1 added a byte count after every section's count (unused, as by NaturalPoint's client).
+    let sizes = major > 4 || (major == 4 && minor >= 1);
     let mut r = Reader {
         buf: packet,
         at: 0,
         section: "header",
+        sizes,
     };
-    let id = u16::from_le_bytes(r.take(2)?.try_into().unwrap_or([0; 2]));
-    let announced = usize::from(u16::from_le_bytes(r.take(2)?.try_into().unwrap_or([0; 2])));
+    let id = r.u16()?;
+    let announced = usize::from(r.u16()?);
     if id != NAT_FRAMEOFDATA {
         return Ok(None);
     }
@@ -241,81 +245,49 @@ pub fn decode_packet(packet: &[u8], version: (u8, u8)) -> Result<Option<Frame>, 
         buf: &packet[..4 + announced],
         at: 4,
         section: "frame number",
-    };
-    let (major, minor) = version;
-    // 4.1 added a byte count after every section's count (unused, as by NaturalPoint's client).
-    let sizes = major > 4 || (major == 4 && minor >= 1);
-    let section_size = |r: &mut Reader<'_>| -> Result<(), DecodeError> {
-        if sizes {
-            r.skip(4)?;
-        }
-        Ok(())
+        sizes,
     };
     let mut frame = Frame {
         frame_number: r.i32()?,
         ..Frame::default()
     };
 
-    r.section = "marker sets";
-    let n = r.count(5)?;
-    section_size(&mut r)?;
-    for _ in 0..n {
+    for _ in 0..r.section("marker sets", 5)? {
         r.skip_cstr()?;
-        let markers = r.count(12)?;
-        r.skip(12 * markers)?;
+        r.skip_items(12)?;
     }
 
-    r.section = "legacy markers";
-    let n = r.count(12)?;
-    section_size(&mut r)?;
+    let n = r.section("legacy markers", 12)?;
     r.skip(12 * n)?;
 
-    r.section = "rigid bodies";
-    let n = r.count(RIGID_BODY_BYTES)?;
-    section_size(&mut r)?;
-    for _ in 0..n {
+    for _ in 0..r.section("rigid bodies", RIGID_BODY_BYTES)? {
         frame.rigid_bodies.push(r.rigid_body()?);
     }
 
-    r.section = "skeletons";
-    let n = r.count(8)?;
-    section_size(&mut r)?;
-    for _ in 0..n {
+    // Skeletons: id, bones.
+    for _ in 0..r.section("skeletons", 8)? {
         r.skip(4)?;
-        let bones = r.count(RIGID_BODY_BYTES)?;
-        r.skip(RIGID_BODY_BYTES * bones)?;
+        r.skip_items(RIGID_BODY_BYTES)?;
     }
 
     if sizes {
-        r.section = "assets";
-        let n = r.count(12)?;
-        section_size(&mut r)?;
-        for _ in 0..n {
+        for _ in 0..r.section("assets", 12)? {
             r.skip(4)?;
-            let bodies = r.count(RIGID_BODY_BYTES)?;
-            r.skip(RIGID_BODY_BYTES * bodies)?;
+            r.skip_items(RIGID_BODY_BYTES)?;
             // Asset markers: id, position, size, params, residual.
-            let markers = r.count(26)?;
-            r.skip(26 * markers)?;
+            r.skip_items(26)?;
         }
     }
 
-    r.section = "labeled markers";
-    let n = r.count(26)?;
-    section_size(&mut r)?;
     // id, position, size, params, residual (3.0+).
+    let n = r.section("labeled markers", 26)?;
     r.skip(26 * n)?;
 
     for section in ["force plates", "devices"] {
-        r.section = section;
-        let n = r.count(8)?;
-        section_size(&mut r)?;
-        for _ in 0..n {
+        for _ in 0..r.section(section, 8)? {
             r.skip(4)?;
-            let channels = r.count(4)?;
-            for _ in 0..channels {
-                let samples = r.count(4)?;
-                r.skip(4 * samples)?;
+            for _ in 0..r.count(4)? {
+                r.skip_items(4)?;
             }
         }
     }
