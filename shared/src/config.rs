@@ -13,6 +13,7 @@ use crate::mocap::MocapConfig;
 use crate::observer::ObserverConfig;
 use serde::{Deserialize, Serialize};
 
+use crate::validate::check_ranges;
 pub use crate::validate::{check_range, ConfigError};
 
 /// Checks that `ratio` of two rates is a whole number, at least 1; else the
@@ -139,34 +140,16 @@ impl ExperimentConfig {
 
     /// Checks every field against its accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("experiment.lambda", self.lambda, 0.05, 1.5)?;
-        check_range(
-            "experiment.iterations",
-            self.iterations as f64,
-            0.0,
-            10_000.0,
-        )?;
-        check_range("experiment.lambda_start", self.lambda_start, 0.05, 1.5)?;
-        check_range("experiment.lambda_end", self.lambda_end, 0.05, 1.5)?;
-        check_range("experiment.lambda_step", self.lambda_step, 0.001, 1.0)?;
-        check_range(
-            "experiment.iterations_per_step",
-            self.iterations_per_step as f64,
-            1.0,
-            10_000.0,
-        )?;
-        check_range(
-            "experiment.initial_settle_periods",
-            self.initial_settle_periods as f64,
-            1.0,
-            100.0,
-        )?;
-        check_range(
-            "experiment.control_rate_hz",
-            self.control_rate_hz,
-            10.0,
-            10_000.0,
-        )?;
+        check_ranges!(self, "experiment", {
+            lambda: 0.05, 1.5;
+            iterations: 0.0, 10_000.0;
+            lambda_start: 0.05, 1.5;
+            lambda_end: 0.05, 1.5;
+            lambda_step: 0.001, 1.0;
+            iterations_per_step: 1.0, 10_000.0;
+            initial_settle_periods: 1.0, 100.0;
+            control_rate_hz: 10.0, 10_000.0;
+        });
         if self.schedule == ScheduleKind::Ramp && self.lambda_end < self.lambda_start {
             return Err(ConfigError::Invalid {
                 key: "experiment.lambda_end".into(),
@@ -299,24 +282,11 @@ impl Config {
         self.safety.validate()?;
         self.mavlink.validate()?;
         self.natnet.validate()?;
-        check_range(
-            "launch.max_duration_s",
-            self.launch.max_duration_s,
-            0.0,
-            1e7,
-        )?;
-        check_range(
-            "launch.stale_timeout_s",
-            self.launch.stale_timeout_s,
-            0.001,
-            60.0,
-        )?;
-        check_range(
-            "launch.lockstep_timeout_s",
-            self.launch.lockstep_timeout_s,
-            0.1,
-            3600.0,
-        )?;
+        check_ranges!(self.launch, "launch", {
+            max_duration_s: 0.0, 1e7;
+            stale_timeout_s: 0.001, 60.0;
+            lockstep_timeout_s: 0.1, 3600.0;
+        });
         let control = self.experiment.control_rate_hz;
         check_whole_ratio(
             "plant.rate_hz",

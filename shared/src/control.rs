@@ -10,7 +10,7 @@
 
 use crate::dynamics::AxisDynamics;
 use crate::math::{Mat3, Vec3, GRAVITY};
-use crate::validate::{check_range, ConfigError};
+use crate::validate::{check_ranges, ConfigError};
 use serde::{Deserialize, Serialize};
 
 /// Controller parameters.
@@ -69,32 +69,19 @@ impl Default for ControllerConfig {
 impl ControllerConfig {
     /// Checks every field against its accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("controller.tau_xy_s", self.tau_xy_s, 0.01, 10.0)?;
-        check_range("controller.zeta_xy", self.zeta_xy, 0.05, 5.0)?;
-        check_range("controller.tau_z_s", self.tau_z_s, 0.01, 10.0)?;
-        check_range("controller.zeta_z", self.zeta_z, 0.05, 5.0)?;
-        check_range("controller.tau_rp_s", self.tau_rp_s, 0.001, 1.0)?;
-        check_range("controller.yaw_gain_per_s", self.yaw_gain_per_s, 0.0, 100.0)?;
-        check_range(
-            "controller.thrust_max_mps2",
-            self.thrust_max_mps2,
-            GRAVITY,
-            200.0,
-        )?;
-        check_range(
-            "controller.thrust_min_mps2",
-            self.thrust_min_mps2,
-            0.0,
-            GRAVITY,
-        )?;
-        check_range("controller.rate_max_dps", self.rate_max_dps, 1.0, 10_000.0)?;
-        check_range("controller.tilt_max_deg", self.tilt_max_deg, 1.0, 89.0)?;
-        check_range(
-            "controller.latency_compensation_s",
-            self.latency_compensation_s,
-            0.0,
-            0.5,
-        )?;
+        check_ranges!(self, "controller", {
+            tau_xy_s: 0.01, 10.0;
+            zeta_xy: 0.05, 5.0;
+            tau_z_s: 0.01, 10.0;
+            zeta_z: 0.05, 5.0;
+            tau_rp_s: 0.001, 1.0;
+            yaw_gain_per_s: 0.0, 100.0;
+            thrust_max_mps2: GRAVITY, 200.0;
+            thrust_min_mps2: 0.0, GRAVITY;
+            rate_max_dps: 1.0, 10_000.0;
+            tilt_max_deg: 1.0, 89.0;
+            latency_compensation_s: 0.0, 0.5;
+        });
         Ok(())
     }
 

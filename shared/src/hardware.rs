@@ -7,7 +7,7 @@
 //! with z up (ENU-like), its body frame is FLU (x forward, y left, z along the
 //! thrust). PX4 uses NED and FRD; the bridge converts.
 
-use crate::validate::{check_range, ConfigError};
+use crate::validate::{check_range, check_ranges, ConfigError};
 use serde::{Deserialize, Serialize};
 use std::net::Ipv4Addr;
 
@@ -142,39 +142,16 @@ impl MavlinkConfig {
         ] {
             check_range(key, f64::from(id), 1.0, 255.0)?;
         }
-        check_range(
-            "mavlink.heartbeat_rate_hz",
-            self.heartbeat_rate_hz,
-            0.2,
-            10.0,
-        )?;
-        check_range(
-            "mavlink.heartbeat_timeout_s",
-            self.heartbeat_timeout_s,
-            0.2,
-            60.0,
-        )?;
-        check_range(
-            "mavlink.connect_timeout_s",
-            self.connect_timeout_s,
-            0.1,
-            3600.0,
-        )?;
-        check_range(
-            "mavlink.command_timeout_s",
-            self.command_timeout_s,
-            0.005,
-            1.0,
-        )?;
-        check_range(
-            "mavlink.min_setpoint_rate_hz",
-            self.min_setpoint_rate_hz,
-            50.0,
-            1000.0,
-        )?;
-        check_range("mavlink.hover_thrust", self.hover_thrust, 0.05, 0.95)?;
-        check_range("mavlink.min_thrust", self.min_thrust, 0.0, 0.5)?;
-        check_range("mavlink.max_thrust", self.max_thrust, 0.1, 1.0)?;
+        check_ranges!(self, "mavlink", {
+            heartbeat_rate_hz: 0.2, 10.0;
+            heartbeat_timeout_s: 0.2, 60.0;
+            connect_timeout_s: 0.1, 3600.0;
+            command_timeout_s: 0.005, 1.0;
+            min_setpoint_rate_hz: 50.0, 1000.0;
+            hover_thrust: 0.05, 0.95;
+            min_thrust: 0.0, 0.5;
+            max_thrust: 0.1, 1.0;
+        });
         if self.max_thrust <= self.hover_thrust || self.min_thrust >= self.hover_thrust {
             return Err(ConfigError::Invalid {
                 key: "mavlink.hover_thrust".into(),
@@ -184,20 +161,12 @@ impl MavlinkConfig {
                 ),
             });
         }
-        check_range(
-            "mavlink.offboard_warmup_s",
-            self.offboard_warmup_s,
-            1.0,
-            30.0,
-        )?;
-        check_range("mavlink.command_retry_s", self.command_retry_s, 0.05, 10.0)?;
-        check_range(
-            "mavlink.command_retries",
-            f64::from(self.command_retries),
-            0.0,
-            20.0,
-        )?;
-        check_range("mavlink.forward_rate_hz", self.forward_rate_hz, 1.0, 500.0)?;
+        check_ranges!(self, "mavlink", {
+            offboard_warmup_s: 1.0, 30.0;
+            command_retry_s: 0.05, 10.0;
+            command_retries: 0.0, 20.0;
+            forward_rate_hz: 1.0, 500.0;
+        });
         Ok(())
     }
 }
@@ -329,20 +298,12 @@ impl NatNetConfig {
         }
         check_range("natnet.data_port", f64::from(self.data_port), 1.0, 65535.0)?;
         self.version()?;
-        check_range("natnet.latency_s", self.latency_s, 0.0, 0.5)?;
-        check_range("natnet.late_after_s", self.late_after_s, 0.0005, 1.0)?;
-        check_range(
-            "natnet.silence_timeout_s",
-            self.silence_timeout_s,
-            0.005,
-            10.0,
-        )?;
-        check_range(
-            "natnet.report_interval_s",
-            self.report_interval_s,
-            0.1,
-            3600.0,
-        )?;
+        check_ranges!(self, "natnet", {
+            latency_s: 0.0, 0.5;
+            late_after_s: 0.0005, 1.0;
+            silence_timeout_s: 0.005, 10.0;
+            report_interval_s: 0.1, 3600.0;
+        });
         Ok(())
     }
 }

@@ -19,7 +19,7 @@ use crate::msg::Event;
 use crate::msg::{
     self, Correction, Header, LearnerStatus, PeriodBoundary, SetpointSample, MAX_HARMONICS,
 };
-use crate::validate::{check_range, ConfigError};
+use crate::validate::{check_range, check_ranges, ConfigError};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use std::f64::consts::PI;
 
@@ -206,36 +206,13 @@ impl LearningConfig {
                 });
             }
         }
-        check_range(
-            "learning.settle_periods",
-            self.settle_periods as f64,
-            1.0,
-            100.0,
-        )?;
-        check_range(
-            "learning.measure_periods",
-            self.measure_periods as f64,
-            1.0,
-            100.0,
-        )?;
-        check_range(
-            "learning.max_missing_fraction",
-            self.max_missing_fraction,
-            0.0,
-            0.9,
-        )?;
-        check_range(
-            "learning.saturation_hold_s",
-            self.saturation_hold_s,
-            0.0,
-            10.0,
-        )?;
-        check_range(
-            "learning.saturation_dominated_share",
-            self.saturation_dominated_share,
-            0.0,
-            1.0,
-        )?;
+        check_ranges!(self, "learning", {
+            settle_periods: 1.0, 100.0;
+            measure_periods: 1.0, 100.0;
+            max_missing_fraction: 0.0, 0.9;
+            saturation_hold_s: 0.0, 10.0;
+            saturation_dominated_share: 0.0, 1.0;
+        });
         Ok(())
     }
 }
@@ -287,37 +264,14 @@ impl Default for SafetyConfig {
 impl SafetyConfig {
     /// Checks every field against its accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range(
-            "safety.guard_growth_factor",
-            self.guard_growth_factor,
-            1.0,
-            100.0,
-        )?;
-        check_range(
-            "safety.guard_peak_error_m",
-            self.guard_peak_error_m,
-            0.001,
-            1000.0,
-        )?;
-        check_range("safety.guard_floor_m", self.guard_floor_m, 0.0, 100.0)?;
-        check_range(
-            "safety.guard_window",
-            self.guard_window as f64,
-            0.0,
-            10_000.0,
-        )?;
-        check_range(
-            "safety.guard_step_reduction",
-            self.guard_step_reduction,
-            0.01,
-            0.99,
-        )?;
-        check_range(
-            "safety.max_correction_m",
-            self.max_correction_m,
-            0.0,
-            1000.0,
-        )?;
+        check_ranges!(self, "safety", {
+            guard_growth_factor: 1.0, 100.0;
+            guard_peak_error_m: 0.001, 1000.0;
+            guard_floor_m: 0.0, 100.0;
+            guard_window: 0.0, 10_000.0;
+            guard_step_reduction: 0.01, 0.99;
+            max_correction_m: 0.0, 1000.0;
+        });
         for i in 0..3 {
             let key = [
                 "safety.volume_max_m[0]",

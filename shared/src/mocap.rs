@@ -10,7 +10,7 @@
 use crate::math::{Quat, Vec3};
 use crate::msg::{self, Header, MocapSample, VehicleState};
 use crate::rng::Rng;
-use crate::validate::{check_range, ConfigError};
+use crate::validate::{check_ranges, ConfigError};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
@@ -57,24 +57,16 @@ impl Default for MocapConfig {
 impl MocapConfig {
     /// Checks every field against its accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("mocap.rate_hz", self.rate_hz, 1.0, 10_000.0)?;
-        check_range("mocap.latency_s", self.latency_s, 0.0, 1.0)?;
-        check_range("mocap.position_noise_m", self.position_noise_m, 0.0, 1.0)?;
-        check_range(
-            "mocap.attitude_noise_rad",
-            self.attitude_noise_rad,
-            0.0,
-            1.0,
-        )?;
-        check_range(
-            "mocap.dropout_probability",
-            self.dropout_probability,
-            0.0,
-            1.0,
-        )?;
-        check_range("mocap.dropout_mean_s", self.dropout_mean_s, 0.0, 10.0)?;
-        check_range("mocap.outage_start_s", self.outage_start_s, -1.0, 1e7)?;
-        check_range("mocap.outage_duration_s", self.outage_duration_s, 0.0, 1e4)?;
+        check_ranges!(self, "mocap", {
+            rate_hz: 1.0, 10_000.0;
+            latency_s: 0.0, 1.0;
+            position_noise_m: 0.0, 1.0;
+            attitude_noise_rad: 0.0, 1.0;
+            dropout_probability: 0.0, 1.0;
+            dropout_mean_s: 0.0, 10.0;
+            outage_start_s: -1.0, 1e7;
+            outage_duration_s: 0.0, 1e4;
+        });
         Ok(())
     }
 

@@ -13,7 +13,7 @@
 
 use crate::math::{Quat, Vec3, GRAVITY};
 use crate::msg::{self, Command, Header, MocapSample, StateEstimate};
-use crate::validate::{check_range, ConfigError};
+use crate::validate::{check_ranges, ConfigError};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
@@ -42,13 +42,10 @@ impl Default for ObserverConfig {
 impl ObserverConfig {
     /// Checks every field against its accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range(
-            "observer.bandwidth_rad_s",
-            self.bandwidth_rad_s,
-            0.1,
-            1000.0,
-        )?;
-        check_range("observer.stale_after_s", self.stale_after_s, 0.001, 10.0)?;
+        check_ranges!(self, "observer", {
+            bandwidth_rad_s: 0.1, 1000.0;
+            stale_after_s: 0.001, 10.0;
+        });
         Ok(())
     }
 }

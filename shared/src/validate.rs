@@ -49,3 +49,50 @@ pub fn check_range(key: &str, value: f64, lo: f64, hi: f64) -> Result<(), Config
         })
     }
 }
+
+/// A configuration number, checked by [`check_range`] as an `f64`.
+pub trait RangeValue: Copy {
+    /// The value as an `f64`.
+    fn as_f64(self) -> f64;
+}
+
+impl RangeValue for f64 {
+    fn as_f64(self) -> f64 {
+        self
+    }
+}
+
+macro_rules! integer_range_value {
+    ($($t:ty),*) => {
+        $(impl RangeValue for $t {
+            fn as_f64(self) -> f64 {
+                self as f64
+            }
+        })*
+    };
+}
+
+integer_range_value!(u16, u32, u64, usize);
+
+/// Checks fields of a configuration section with [`check_range`], in order,
+/// each under the key `section.field`; the first out of range is the error:
+///
+/// ```ignore
+/// check_ranges!(self, "mocap", {
+///     rate_hz: 1.0, 10_000.0;
+///     latency_s: 0.0, 1.0;
+/// });
+/// ```
+macro_rules! check_ranges {
+    ($cfg:expr, $section:literal, { $($field:ident: $lo:expr, $hi:expr;)+ }) => {
+        $(
+            $crate::validate::check_range(
+                concat!($section, ".", stringify!($field)),
+                $crate::validate::RangeValue::as_f64($cfg.$field),
+                $lo,
+                $hi,
+            )?;
+        )+
+    };
+}
+pub(crate) use check_ranges;
