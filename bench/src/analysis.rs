@@ -128,13 +128,13 @@ pub fn analyse(logs: &ChainLogs, window: (u64, u64), period_ns: u64) -> ChainRes
     let expected = hi - lo + 1;
     let missing = |up: &BTreeSet<u64>, down: &BTreeSet<u64>| up.difference(down).count() as u64;
 
-    let transport = |name: &str, from, to, rows: &[LatencyRecord], lost, e2e| {
+    let transport = |from: &'static str, to: &'static str, rows: &[LatencyRecord], lost, e2e| {
         let mut dist = Dist::new();
         for r in rows {
             dist.record_between(r.input_publish_ns, r.receive_ns);
         }
         Hop {
-            name: name.to_string(),
+            name: format!("{from}→{to}"),
             kind: HopKind::Transport,
             from,
             to,
@@ -158,43 +158,30 @@ pub fn analyse(logs: &ChainLogs, window: (u64, u64), period_ns: u64) -> ChainRes
             dist,
         }
     };
-    let hops = vec![
-        transport(
-            "vehicle→mocap-feed",
-            "vehicle",
-            "mocap-feed",
-            &mocap,
-            expected - t_mocap.len() as u64,
-            false,
-        ),
-        compute("mocap-feed", &mocap, false),
-        transport(
-            "mocap-feed→observer",
-            "mocap-feed",
-            "observer",
-            &observer,
-            missing(&t_mocap, &t_observer),
-            true,
-        ),
-        compute("observer", &observer, true),
-        transport(
-            "observer→controller",
-            "observer",
-            "controller",
-            &controller,
-            missing(&t_observer, &t_controller),
-            true,
-        ),
-        compute("controller", &controller, true),
-        transport(
-            "controller→vehicle",
-            "controller",
-            "vehicle",
-            &vehicle,
-            missing(&t_controller, &t_vehicle),
-            true,
-        ),
+    // The chain from the vehicle round to it: the hop into each stage, then
+    // the stage's own compute. What mocap-feed lacks is lost against the
+    // expected ticks; the hops after it count against the stage before, and
+    // only they are part of the end-to-end latency.
+    let chain: [(&'static str, &[LatencyRecord], &BTreeSet<u64>); 4] = [
+        ("mocap-feed", &mocap, &t_mocap),
+        ("observer", &observer, &t_observer),
+        ("controller", &controller, &t_controller),
+        ("vehicle", &vehicle, &t_vehicle),
     ];
+    let mut hops = Vec::new();
+    let mut upstream: (&'static str, Option<&BTreeSet<u64>>) = ("vehicle", None);
+    for (stage, rows, stage_ticks) in chain {
+        let (up_name, up_ticks) = upstream;
+        let lost = up_ticks.map_or(expected - stage_ticks.len() as u64, |up| {
+            missing(up, stage_ticks)
+        });
+        let e2e = up_ticks.is_some();
+        hops.push(transport(up_name, stage, rows, lost, e2e));
+        if stage != "vehicle" {
+            hops.push(compute(stage, rows, e2e));
+        }
+        upstream = (stage, Some(stage_ticks));
+    }
 
     let mut end_to_end = Dist::new();
     for r in &vehicle {

@@ -198,6 +198,33 @@ pub fn run(args: Args) -> ExitCode {
     exit(bench(&args))
 }
 
+/// What every helper process of the bench accepts.
+#[derive(Debug, Clone, clap::Args)]
+pub struct HelperArgs {
+    /// The bench's prefix: the iceoryx2 prefix of the ping-pong, and the run
+    /// marker by which the bench finds the process in /proc.
+    #[arg(long)]
+    pub prefix: String,
+    /// Before blocking, poll for up to this long, µs.
+    #[arg(long, default_value_t = 0)]
+    pub spin_us: u64,
+    /// Exit after this long whatever happens, s.
+    #[arg(long)]
+    pub lifetime_s: f64,
+}
+
+impl HelperArgs {
+    /// How long to poll before blocking (`--spin-us`).
+    pub fn spin(&self) -> Duration {
+        Duration::from_micros(self.spin_us)
+    }
+
+    /// When to exit whatever happens (`--lifetime-s` from now).
+    pub fn deadline(&self) -> std::time::Instant {
+        std::time::Instant::now() + Duration::from_secs_f64(self.lifetime_s.max(0.0))
+    }
+}
+
 /// The command line of a bench helper process: only its own arguments `A`.
 #[derive(Debug, clap::Parser)]
 #[command(version, about)]

@@ -13,7 +13,7 @@
 
 use crate::procs::{check, cpu_times, cpu_use, pin_child, CpuUse, PinnedThread};
 use crate::stats::Dist;
-use crate::Phase;
+use crate::{HelperArgs, Phase};
 use anyhow::{bail, Context};
 use quad_ilc_core::config::ClockMode;
 use quad_ilc_core::msg::{Command, Header};
@@ -32,35 +32,21 @@ const STOP: u64 = u64::MAX;
 /// Longest wait for one pong before it counts as lost.
 const PONG_TIMEOUT: Duration = Duration::from_millis(100);
 
-/// Arguments of `bench-pong`, the echoing side (started by the bench).
-#[derive(Debug, Clone, clap::Args)]
-pub struct PongArgs {
-    /// iceoryx2 prefix of the ping-pong.
-    #[arg(long)]
-    pub prefix: String,
-    /// Before blocking, poll for up to this long, µs.
-    #[arg(long, default_value_t = 0)]
-    pub spin_us: u64,
-    /// Exit after this long whatever happens, s.
-    #[arg(long)]
-    pub lifetime_s: f64,
-}
-
 /// Options of both topics: the pipeline's command topic in real time.
 fn options() -> quad_ilc_transport::TopicOptions {
     topic_options(topics::COMMAND, ClockMode::RealTime)
 }
 
 /// The pong process: echoes every ping, stamped, until the stop ping.
-pub fn pong(args: PongArgs) -> anyhow::Result<()> {
+pub fn pong(args: HelperArgs) -> anyhow::Result<()> {
     let transport = Transport::new("bench-pong", &args.prefix)?;
     let pings = transport.subscriber::<Command>(PING, options())?;
     let pongs = transport.publisher::<Command>(PONG, options())?;
     let reactor = transport.reactor()?;
     let mut waiter = reactor.waiter();
-    waiter.set_spin(Duration::from_micros(args.spin_us));
+    waiter.set_spin(args.spin());
     waiter.attach(&pings)?;
-    let end = Instant::now() + Duration::from_secs_f64(args.lifetime_s.max(0.0));
+    let end = args.deadline();
     while Instant::now() < end {
         if waiter.wait(Duration::from_millis(200))?.shutdown() {
             break;

@@ -313,6 +313,15 @@ pub fn print_table(plan: &Plan, machine: &Machine, results: &[StrategyResult]) {
     println!();
 }
 
+/// A curve of the latency charts: solid and wide (`solid`), else dashed.
+fn line(series: Series, solid: bool) -> Series {
+    if solid {
+        series.width(3)
+    } else {
+        series.dashed(true)
+    }
+}
+
 /// Writes `latency.svg/png` (end to end of every chain and the floors) and
 /// `hops.svg/png` (every transport hop of the first strategy).
 pub fn write_plots(
@@ -328,40 +337,21 @@ pub fn write_plots(
     .scales(Scale::Log, Scale::Log);
     for (i, r) in results.iter().enumerate() {
         let s = r.strategy.name();
-        let color = |k: usize| color(4 * i + k);
-        latency = latency
-            .series(
-                Series::new(
-                    format!("iceoryx2 pipeline, mocap → vehicle ({s})"),
-                    r.pipeline.end_to_end.ccdf_us(),
-                )
-                .color(color(0))
-                .width(3),
-            )
-            .series(
-                Series::new(
-                    format!("UDP chain, mocap → vehicle ({s})"),
-                    r.udp.end_to_end.ccdf_us(),
-                )
-                .color(color(1))
-                .width(3),
-            )
-            .series(
-                Series::new(
-                    format!("iceoryx2 one way, paced ({s})"),
-                    r.ipc.paced_one_way.ccdf_us(),
-                )
-                .color(color(2))
-                .dashed(true),
-            )
-            .series(
-                Series::new(
-                    format!("iceoryx2 one way, back to back ({s})"),
-                    r.ipc.hot_one_way.ccdf_us(),
-                )
-                .color(color(3))
-                .dashed(true),
-            );
+        let curves = [
+            (
+                "iceoryx2 pipeline, mocap → vehicle",
+                &r.pipeline.end_to_end,
+                true,
+            ),
+            ("UDP chain, mocap → vehicle", &r.udp.end_to_end, true),
+            ("iceoryx2 one way, paced", &r.ipc.paced_one_way, false),
+            ("iceoryx2 one way, back to back", &r.ipc.hot_one_way, false),
+        ];
+        for (k, (what, dist, solid)) in curves.into_iter().enumerate() {
+            let series =
+                Series::new(format!("{what} ({s})"), dist.ccdf_us()).color(color(4 * i + k));
+            latency = latency.series(line(series, solid));
+        }
     }
     let mut written = Vec::new();
     written.extend(latency.write(&plan.out.join("latency"), CHART_SIZE)?);
@@ -388,16 +378,14 @@ pub fn write_plots(
         {
             let color = color(k);
             hops = hops
-                .series(
-                    Series::new(format!("{name} iceoryx2"), ipc)
-                        .color(color)
-                        .width(3),
-                )
-                .series(
-                    Series::new(format!("{name} UDP"), udp)
-                        .color(color)
-                        .dashed(true),
-                );
+                .series(line(
+                    Series::new(format!("{name} iceoryx2"), ipc).color(color),
+                    true,
+                ))
+                .series(line(
+                    Series::new(format!("{name} UDP"), udp).color(color),
+                    false,
+                ));
         }
         written.extend(hops.write(&plan.out.join("hops"), CHART_SIZE)?);
     }

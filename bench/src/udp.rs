@@ -13,7 +13,7 @@
 
 use crate::analysis::ChainLogs;
 use crate::procs::{check, cpu_times, cpu_use, pin_child, sleep_watching, CpuUse, PinnedThread};
-use crate::Phase;
+use crate::{HelperArgs, Phase};
 use anyhow::{bail, Context};
 use quad_ilc_core::msg::{Command, Header, MocapSample, StateEstimate, VehicleState};
 use quad_ilc_kit::latency::{LatencyLog, LatencyRecord};
@@ -44,9 +44,6 @@ pub struct RelayArgs {
     /// Stage played: mocap-feed, observer or controller.
     #[arg(long)]
     pub role: String,
-    /// Run marker (the bench's prefix), so the process can be found in /proc.
-    #[arg(long)]
-    pub prefix: String,
     /// Port on 127.0.0.1 of the next stage.
     #[arg(long)]
     pub to_port: u16,
@@ -59,12 +56,9 @@ pub struct RelayArgs {
     /// Size of the datagrams sent on, bytes.
     #[arg(long)]
     pub out_bytes: usize,
-    /// Before blocking, poll the socket for up to this long, µs.
-    #[arg(long, default_value_t = 0)]
-    pub spin_us: u64,
-    /// Exit after this long whatever happens, s.
-    #[arg(long)]
-    pub lifetime_s: f64,
+    /// The bench's prefix, polling and lifetime.
+    #[command(flatten)]
+    pub helper: HelperArgs,
 }
 
 /// Writes `h` into the first [`HEADER_BYTES`] of `buf` as `Header`'s `#[repr(C)]` layout.
@@ -163,10 +157,10 @@ pub fn relay(args: RelayArgs) -> anyhow::Result<()> {
     let to = loopback(args.to_port);
     let stamp_origin = args.role == "mocap-feed";
     let mut log = LatencyLog::new(Some(args.latency_log.clone()));
-    let mut rx = Receiver::new(socket, Duration::from_micros(args.spin_us))?;
+    let mut rx = Receiver::new(socket, args.helper.spin())?;
     let mut buf = [0u8; 4096];
     let mut out = vec![0u8; args.out_bytes.max(HEADER_BYTES)];
-    let end = Instant::now() + Duration::from_secs_f64(args.lifetime_s.max(0.0));
+    let end = args.helper.deadline();
     while Instant::now() < end {
         let Some(n) = rx.recv(&mut buf)? else {
             continue;
