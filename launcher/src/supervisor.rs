@@ -432,6 +432,23 @@ mod tests {
         kill(Pid::from_raw(pid as i32), None).is_err()
     }
 
+    /// Shuts the one child of `supervisor` down with `patience` and asserts
+    /// that `signal` ended it and that it is gone; removes `dir`.
+    fn assert_shut_down_by(
+        mut supervisor: Supervisor,
+        patience: Duration,
+        signal: Signal,
+        dir: PathBuf,
+    ) {
+        let pid = supervisor.children[0].child.id();
+        supervisor.shutdown(patience);
+        let status = supervisor.children[0].exit.expect("reaped");
+        assert_eq!(status.signal(), Some(signal as i32));
+        assert!(is_gone(pid));
+        drop(supervisor);
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
     #[test]
     fn exit_status_is_reported_by_name() {
         let dir = scratch_dir();
@@ -481,22 +498,16 @@ mod tests {
     #[test]
     fn shutdown_terminates_a_sleeping_child() {
         let dir = scratch_dir();
-        let mut supervisor =
+        let supervisor =
             Supervisor::spawn_all(vec![sh("mocap-feed", "exec sleep 30", &dir)]).unwrap();
-        let pid = supervisor.children[0].child.id();
-        supervisor.shutdown(PATIENCE);
-        let status = supervisor.children[0].exit.expect("reaped");
-        assert_eq!(status.signal(), Some(Signal::SIGTERM as i32));
-        assert!(is_gone(pid));
-        drop(supervisor);
-        std::fs::remove_dir_all(dir).unwrap();
+        assert_shut_down_by(supervisor, PATIENCE, Signal::SIGTERM, dir);
     }
 
     #[test]
     fn shutdown_kills_a_child_that_ignores_sigterm() {
         let dir = scratch_dir();
         // Ignored signals stay ignored across exec.
-        let mut supervisor = Supervisor::spawn_all(vec![sh(
+        let supervisor = Supervisor::spawn_all(vec![sh(
             "stubborn",
             "trap '' TERM; echo ready; exec sleep 30",
             &dir,
@@ -508,13 +519,7 @@ mod tests {
             assert!(start.elapsed() < PATIENCE, "child did not start");
             std::thread::sleep(Duration::from_millis(5));
         }
-        let pid = supervisor.children[0].child.id();
-        supervisor.shutdown(Duration::from_millis(100));
-        let status = supervisor.children[0].exit.expect("reaped");
-        assert_eq!(status.signal(), Some(Signal::SIGKILL as i32));
-        assert!(is_gone(pid));
-        drop(supervisor);
-        std::fs::remove_dir_all(dir).unwrap();
+        assert_shut_down_by(supervisor, Duration::from_millis(100), Signal::SIGKILL, dir);
     }
 
     #[test]
