@@ -240,7 +240,18 @@ impl CsvOut {
         })
     }
 
-    fn put(&mut self, stream: usize, row: &mut Row) -> Result<(), RecordError> {
+    /// Writes one row of `stream`: the header columns of `header` (with the
+    /// capture time if `capture`), then what `fill` adds.
+    fn put(
+        &mut self,
+        stream: usize,
+        header: &Header,
+        capture: bool,
+        fill: impl FnOnce(&mut Row),
+    ) -> Result<(), RecordError> {
+        let mut row = Row::new();
+        row.header(header, capture, self.mono);
+        fill(&mut row);
         self.files[stream]
             .write_all(row.end().as_bytes())
             .map_err(|e| RecordError::Io {
@@ -251,115 +262,109 @@ impl CsvOut {
 
     /// One row of `vehicle_state.csv`.
     pub fn vehicle_state(&mut self, s: &VehicleState) -> Result<(), RecordError> {
-        let mut r = Row::new();
-        r.header(&s.header, false, self.mono)
-            .nums(&s.position)
-            .nums(&s.velocity)
-            .nums(&s.attitude)
-            .nums(&s.body_rates)
-            .num(s.thrust_mps2)
-            .int(s.failsafe.into());
-        self.put(0, &mut r)
+        self.put(0, &s.header, false, |r| {
+            r.nums(&s.position)
+                .nums(&s.velocity)
+                .nums(&s.attitude)
+                .nums(&s.body_rates)
+                .num(s.thrust_mps2)
+                .int(s.failsafe.into());
+        })
     }
 
     /// One row of `mocap.csv`.
     pub fn mocap(&mut self, s: &MocapSample) -> Result<(), RecordError> {
-        let mut r = Row::new();
-        r.header(&s.header, true, self.mono)
-            .int(s.frame)
-            .nums(&s.position)
-            .nums(&s.attitude)
-            .int(s.tracked.into());
-        self.put(1, &mut r)
+        self.put(1, &s.header, true, |r| {
+            r.int(s.frame)
+                .nums(&s.position)
+                .nums(&s.attitude)
+                .int(s.tracked.into());
+        })
     }
 
     /// One row of `estimate.csv`.
     pub fn estimate(&mut self, s: &StateEstimate) -> Result<(), RecordError> {
-        let mut r = Row::new();
-        r.header(&s.header, true, self.mono)
-            .nums(&s.position)
-            .nums(&s.velocity)
-            .nums(&s.attitude)
-            .num(s.measurement_age_s)
-            .int(s.stale.into())
-            .int(s.initialised.into());
-        self.put(2, &mut r)
+        self.put(2, &s.header, true, |r| {
+            r.nums(&s.position)
+                .nums(&s.velocity)
+                .nums(&s.attitude)
+                .num(s.measurement_age_s)
+                .int(s.stale.into())
+                .int(s.initialised.into());
+        })
     }
 
     /// One row of `command.csv`.
     pub fn command(&mut self, c: &Command) -> Result<(), RecordError> {
-        let mut r = Row::new();
-        r.header(&c.header, true, self.mono)
-            .num(c.thrust_mps2)
-            .nums(&c.body_rates)
-            .nums(&c.setpoint_position)
-            .nums(&c.setpoint_velocity)
-            .int(c.fallback.into());
-        self.put(3, &mut r)
+        self.put(3, &c.header, true, |r| {
+            r.num(c.thrust_mps2)
+                .nums(&c.body_rates)
+                .nums(&c.setpoint_position)
+                .nums(&c.setpoint_velocity)
+                .int(c.fallback.into());
+        })
     }
 
     /// One row of `setpoint.csv`.
     pub fn setpoint(&mut self, s: &SetpointSample) -> Result<(), RecordError> {
         let e = tracking_error(s);
-        let mut r = Row::new();
-        r.header(&s.header, true, self.mono)
-            .int(s.period_index)
-            .int(s.correction_iteration)
-            .num(s.period_start_s)
-            .num(s.time_in_period_s)
-            .num(s.lambda)
-            .nums(&s.nominal_position)
-            .nums(&s.setpoint_position)
-            .nums(&s.measured_position)
-            .int(s.measured_valid.into())
-            .nums(&e)
-            .num((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt());
-        self.put(4, &mut r)
+        self.put(4, &s.header, true, |r| {
+            r.int(s.period_index)
+                .int(s.correction_iteration)
+                .num(s.period_start_s)
+                .num(s.time_in_period_s)
+                .num(s.lambda)
+                .nums(&s.nominal_position)
+                .nums(&s.setpoint_position)
+                .nums(&s.measured_position)
+                .int(s.measured_valid.into())
+                .nums(&e)
+                .num((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt());
+        })
     }
 
     /// One row of `learner_status.csv`.
     pub fn status(&mut self, s: &LearnerStatus) -> Result<(), RecordError> {
         let norms = &s.coefficient_norms[..=self.harmonics];
         let bit = |e: Event| u64::from(s.has(e));
-        let mut r = Row::new();
-        r.header(&s.header, false, self.mono)
-            .int(s.period_index)
-            .int(s.iteration)
-            .int(s.events.into())
-            .int(bit(Event::Measured))
-            .int(bit(Event::Updated))
-            .int(bit(Event::Discarded))
-            .int(bit(Event::SpeedChanged))
-            .int(bit(Event::Finished))
-            .int(s.harmonics.into())
-            .num(s.lambda)
-            .num(s.period_s)
-            .num(s.step_size)
-            .num(s.peak_error_m)
-            .num(s.rms_error_m)
-            .int(s.samples_used.into())
-            .int(s.samples_missing.into())
-            .num(max_norm(norms))
-            .nums(norms);
-        self.put(5, &mut r)
+        self.put(5, &s.header, false, |r| {
+            r.int(s.period_index)
+                .int(s.iteration)
+                .int(s.events.into())
+                .int(bit(Event::Measured))
+                .int(bit(Event::Updated))
+                .int(bit(Event::Discarded))
+                .int(bit(Event::SpeedChanged))
+                .int(bit(Event::Finished))
+                .int(s.harmonics.into())
+                .num(s.lambda)
+                .num(s.period_s)
+                .num(s.step_size)
+                .num(s.peak_error_m)
+                .num(s.rms_error_m)
+                .int(s.samples_used.into())
+                .int(s.samples_missing.into())
+                .num(max_norm(norms))
+                .nums(norms);
+        })
     }
 
     /// One row of `corrections.csv`.
     pub fn correction(&mut self, c: &Correction) -> Result<(), RecordError> {
-        let mut r = Row::new();
-        r.header(&c.header, false, self.mono)
-            .int(c.iteration)
-            .int(c.apply_from_period)
-            .num(c.lambda)
-            .num(c.period_s)
-            .int(c.harmonics.into());
-        for k in 0..=self.harmonics {
-            for axis in 0..3 {
-                r.num(c.coefficients_re[k][axis])
-                    .num(c.coefficients_im[k][axis]);
+        let harmonics = self.harmonics;
+        self.put(6, &c.header, false, |r| {
+            r.int(c.iteration)
+                .int(c.apply_from_period)
+                .num(c.lambda)
+                .num(c.period_s)
+                .int(c.harmonics.into());
+            for k in 0..=harmonics {
+                for axis in 0..3 {
+                    r.num(c.coefficients_re[k][axis])
+                        .num(c.coefficients_im[k][axis]);
+                }
             }
-        }
-        self.put(6, &mut r)
+        })
     }
 
     /// Flushes every file.

@@ -28,7 +28,8 @@ use quad_ilc_core::config::Config;
 use quad_ilc_core::experiment::{Monitor, TickRecord};
 use quad_ilc_core::maneuver::FigureEight;
 use quad_ilc_core::msg::{
-    Command, Correction, LearnerStatus, MocapSample, SetpointSample, StateEstimate, VehicleState,
+    Command, Correction, Header, LearnerStatus, MocapSample, SetpointSample, StateEstimate,
+    VehicleState,
 };
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -143,17 +144,22 @@ impl Recorded {
         }
     }
 
+    /// Its header.
+    pub fn header(&self) -> &Header {
+        match self {
+            Recorded::State(s) => &s.header,
+            Recorded::Mocap(s) => &s.header,
+            Recorded::Estimate(s) => &s.header,
+            Recorded::Command(s) => &s.header,
+            Recorded::Setpoint(s) => &s.header,
+            Recorded::Status(s) => &s.header,
+            Recorded::Correction(s) => &s.header,
+        }
+    }
+
     /// The control tick it belongs to.
     pub fn tick(&self) -> u64 {
-        match self {
-            Recorded::State(s) => s.header.tick,
-            Recorded::Mocap(s) => s.header.tick,
-            Recorded::Estimate(s) => s.header.tick,
-            Recorded::Command(s) => s.header.tick,
-            Recorded::Setpoint(s) => s.header.tick,
-            Recorded::Status(s) => s.header.tick,
-            Recorded::Correction(s) => s.header.tick,
-        }
+        self.header().tick
     }
 
     /// The same sample without its monotonic-clock stamps (lockstep runs:

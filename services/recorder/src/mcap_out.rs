@@ -217,43 +217,26 @@ impl McapOut {
 
     /// Writes one sample (and its pose messages).
     pub fn write(&mut self, r: &Recorded) -> Result<(), RecordError> {
+        let h = *r.header();
+        let (index, tick, t) = (r.stream() as usize, h.tick, h.time_s);
         match r {
-            Recorded::State(s) => {
-                let h = s.header;
-                self.put(false, 0, h.tick, h.time_s, &VehicleStateJson::from(s))?;
-                self.pose(0, h.tick, h.time_s, s.position, s.attitude)
-            }
-            Recorded::Mocap(s) => {
-                let h = s.header;
-                self.put(false, 1, h.tick, h.time_s, &MocapJson::from(s))?;
-                if s.tracked == 1 {
-                    self.pose(1, h.tick, h.time_s, s.position, s.attitude)?;
-                }
-                Ok(())
-            }
-            Recorded::Estimate(s) => {
-                let h = s.header;
-                self.put(false, 2, h.tick, h.time_s, &EstimateJson::from(s))?;
-                self.pose(2, h.tick, h.time_s, s.position, s.attitude)
-            }
-            Recorded::Command(c) => {
-                let h = c.header;
-                self.put(false, 3, h.tick, h.time_s, &CommandJson::from(c))
-            }
+            Recorded::State(s) => self.put(false, index, tick, t, &VehicleStateJson::from(s))?,
+            Recorded::Mocap(s) => self.put(false, index, tick, t, &MocapJson::from(s))?,
+            Recorded::Estimate(s) => self.put(false, index, tick, t, &EstimateJson::from(s))?,
+            Recorded::Command(c) => self.put(false, index, tick, t, &CommandJson::from(c))?,
+            Recorded::Setpoint(s) => self.put(false, index, tick, t, &SetpointJson::from(s))?,
+            Recorded::Status(s) => self.put(false, index, tick, t, &StatusJson::from(s))?,
+            Recorded::Correction(c) => self.put(false, index, tick, t, &CorrectionJson::from(c))?,
+        }
+        match r {
+            Recorded::State(s) => self.pose(0, tick, t, s.position, s.attitude),
+            Recorded::Mocap(s) if s.tracked == 1 => self.pose(1, tick, t, s.position, s.attitude),
+            Recorded::Estimate(s) => self.pose(2, tick, t, s.position, s.attitude),
             Recorded::Setpoint(s) => {
-                let h = s.header;
-                self.put(false, 4, h.tick, h.time_s, &SetpointJson::from(s))?;
-                self.pose(3, h.tick, h.time_s, s.setpoint_position, IDENTITY)?;
-                self.pose(4, h.tick, h.time_s, s.nominal_position, IDENTITY)
+                self.pose(3, tick, t, s.setpoint_position, IDENTITY)?;
+                self.pose(4, tick, t, s.nominal_position, IDENTITY)
             }
-            Recorded::Status(s) => {
-                let h = s.header;
-                self.put(false, 5, h.tick, h.time_s, &StatusJson::from(s))
-            }
-            Recorded::Correction(c) => {
-                let h = c.header;
-                self.put(false, 6, h.tick, h.time_s, &CorrectionJson::from(c))
-            }
+            _ => Ok(()),
         }
     }
 

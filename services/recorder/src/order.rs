@@ -183,28 +183,23 @@ mod tests {
         Header::new(tick, tick, tick as f64 / 200.0, 0.0)
     }
 
+    /// A sample of `$ty` (defaults) at `tick`, as `Recorded::$stream`.
+    macro_rules! at_tick {
+        ($stream:ident, $ty:ident, $tick:expr) => {
+            Recorded::$stream($ty {
+                header: h($tick),
+                ..Default::default()
+            })
+        };
+    }
+
     fn tick_samples(tick: u64) -> Vec<Recorded> {
         vec![
-            Recorded::State(VehicleState {
-                header: h(tick),
-                ..Default::default()
-            }),
-            Recorded::Mocap(MocapSample {
-                header: h(tick),
-                ..Default::default()
-            }),
-            Recorded::Estimate(StateEstimate {
-                header: h(tick),
-                ..Default::default()
-            }),
-            Recorded::Command(Command {
-                header: h(tick),
-                ..Default::default()
-            }),
-            Recorded::Setpoint(SetpointSample {
-                header: h(tick),
-                ..Default::default()
-            }),
+            at_tick!(State, VehicleState, tick),
+            at_tick!(Mocap, MocapSample, tick),
+            at_tick!(Estimate, StateEstimate, tick),
+            at_tick!(Command, Command, tick),
+            at_tick!(Setpoint, SetpointSample, tick),
         ]
     }
 
@@ -217,10 +212,7 @@ mod tests {
     }
 
     fn correction(tick: u64) -> Recorded {
-        Recorded::Correction(Correction {
-            header: h(tick),
-            ..Default::default()
-        })
+        at_tick!(Correction, Correction, tick)
     }
 
     /// The in-process order of ticks 0..end with a boundary (correction and
