@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{open_publisher, open_subscriber, unique_prefix};
+use common::{open_publisher, open_subscriber, process, two_processes, unique_prefix, Listening};
 use quad_ilc_core::msg::{Command, Header, StateEstimate};
 use quad_ilc_transport::{mono_ns, Overflow, Topic, TopicOptions, Transport, TransportError};
 use std::time::Duration;
@@ -39,9 +39,7 @@ fn same_bits(a: &Command, b: &Command) -> bool {
 
 #[test]
 fn command_round_trip_between_two_transports() {
-    let prefix = unique_prefix("round_trip");
-    let controller = Transport::new("controller", &prefix).unwrap();
-    let plant = Transport::new("plant-sim", &prefix).unwrap();
+    let (controller, plant) = two_processes("round_trip", "controller", "plant-sim");
     let commands_in = open_subscriber(&plant, COMMAND);
     let commands_out = open_publisher(&controller, COMMAND);
 
@@ -86,19 +84,15 @@ fn send_estimate_later(
 
 #[test]
 fn waiter_wakes_when_a_sample_arrives_and_does_not_wake_again() {
-    let prefix = unique_prefix("wake");
-    let observer = Transport::new("observer", &prefix).unwrap();
-    let estimates = open_subscriber(&observer, ESTIMATE);
-    let reactor = observer.reactor().unwrap();
-    let mut waiter = reactor.waiter();
-    let key = waiter.attach(&estimates).unwrap();
+    let observer = Listening::new("observer", "wake", ESTIMATE);
+    let (mut waiter, key) = observer.waiter();
     let (release, released) = std::sync::mpsc::channel();
-    let sender = send_estimate_later(prefix, released);
+    let sender = send_estimate_later(observer.prefix(), released);
 
     let wake = waiter.wait(PATIENCE).unwrap();
     assert!(wake.has_data(key), "{wake:?}");
     assert!(!wake.timed_out());
-    assert_eq!(estimates.try_recv().unwrap().unwrap().header.seq, 1);
+    assert_eq!(observer.sub.try_recv().unwrap().unwrap().header.seq, 1);
 
     // The notification was drained: with the data read, nothing is left.
     let wake = waiter.wait(Duration::from_millis(100)).unwrap();
@@ -114,32 +108,22 @@ fn sample_of_a_publisher_that_leaves_at_once_is_not_lost() {
     // publisher's data segment, which the publisher removed when it left right
     // after sending. Now the publisher's appearance wakes the waiter, which
     // connects (assumes this thread runs within the sender's 100 ms delay).
-    let prefix = unique_prefix("leave_at_once");
-    let observer = Transport::new("observer", &prefix).unwrap();
-    let estimates = open_subscriber(&observer, ESTIMATE);
-    let reactor = observer.reactor().unwrap();
-    let mut waiter = reactor.waiter();
-    let key = waiter.attach(&estimates).unwrap();
+    let observer = Listening::new("observer", "leave_at_once", ESTIMATE);
+    let (mut waiter, key) = observer.waiter();
     let (release, released) = std::sync::mpsc::channel();
     release.send(()).unwrap(); // the sender leaves right after sending
-    let sender = send_estimate_later(prefix, released);
+    let sender = send_estimate_later(observer.prefix(), released);
 
     let wake = waiter.wait(PATIENCE).unwrap();
     sender.join().unwrap();
     assert!(wake.has_data(key), "{wake:?}");
-    assert_eq!(estimates.try_recv().unwrap().unwrap().header.seq, 1);
+    assert_eq!(observer.sub.try_recv().unwrap().unwrap().header.seq, 1);
 }
 
 #[test]
 fn deadline_is_reported_when_nothing_arrives() {
-    let prefix = unique_prefix("deadline");
-    let controller = Transport::new("controller", &prefix).unwrap();
-    let estimates = open_subscriber(&controller, ESTIMATE);
-    let reactor = controller.reactor().unwrap();
-    let mut waiter = reactor.waiter();
-    let key = waiter
-        .attach_with_deadline(&estimates, Duration::from_millis(30))
-        .unwrap();
+    let controller = Listening::new("controller", "deadline", ESTIMATE);
+    let (mut waiter, key) = controller.waiter_with_deadline(Duration::from_millis(30));
 
     let wake = waiter.wait(PATIENCE).unwrap();
     assert!(wake.missed_deadline(key), "{wake:?}");
@@ -149,16 +133,10 @@ fn deadline_is_reported_when_nothing_arrives() {
 
 #[test]
 fn deadline_is_not_reported_while_data_flows() {
-    let prefix = unique_prefix("deadline_ok");
-    let transport = Transport::new("controller", &prefix).unwrap();
-    let estimates = open_subscriber(&transport, ESTIMATE);
-    let publisher = open_publisher(&transport, ESTIMATE);
-    let reactor = transport.reactor().unwrap();
-    let mut waiter = reactor.waiter();
+    let controller = Listening::new("controller", "deadline_ok", ESTIMATE);
+    let publisher = open_publisher(&controller.transport, ESTIMATE);
     // A generous deadline: the test only checks that fresh data is not stale.
-    let key = waiter
-        .attach_with_deadline(&estimates, Duration::from_secs(5))
-        .unwrap();
+    let (mut waiter, key) = controller.waiter_with_deadline(Duration::from_secs(5));
     for seq in 0..5 {
         let estimate = StateEstimate {
             header: Header::new(seq, seq, 0.0, 0.0),
@@ -167,14 +145,13 @@ fn deadline_is_not_reported_while_data_flows() {
         publisher.send(&estimate).unwrap();
         let wake = waiter.wait(PATIENCE).unwrap();
         assert!(wake.has_data(key) && !wake.missed_deadline(key), "{wake:?}");
-        assert_eq!(estimates.try_recv().unwrap().unwrap().header.seq, seq);
+        assert_eq!(controller.sub.try_recv().unwrap().unwrap().header.seq, seq);
     }
 }
 
 #[test]
 fn interval_ticks() {
-    let prefix = unique_prefix("interval");
-    let transport = Transport::new("mocap-feed", &prefix).unwrap();
+    let transport = process("mocap-feed", "interval");
     let reactor = transport.reactor().unwrap();
     let mut waiter = reactor.waiter();
     let tick = waiter.interval(Duration::from_millis(5)).unwrap();
@@ -224,9 +201,7 @@ mod old_layout {
 
 #[test]
 fn incompatible_layout_is_an_error_naming_the_topic() {
-    let prefix = unique_prefix("layout");
-    let new_build = Transport::new("controller", &prefix).unwrap();
-    let old_build = Transport::new("plant-sim", &prefix).unwrap();
+    let (new_build, old_build) = two_processes("layout", "controller", "plant-sim");
     let _publisher = open_publisher(&new_build, COMMAND);
 
     let err = old_build
@@ -246,8 +221,7 @@ fn incompatible_layout_is_an_error_naming_the_topic() {
 
 #[test]
 fn mismatched_overflow_is_an_error() {
-    let prefix = unique_prefix("overflow_mismatch");
-    let transport = Transport::new("observer", &prefix).unwrap();
+    let transport = process("observer", "overflow_mismatch");
     let _blocking = open_publisher(&transport, ESTIMATE);
     let err = transport
         .subscriber(
@@ -264,8 +238,7 @@ fn mismatched_overflow_is_an_error() {
 
 #[test]
 fn blocking_overflow_reports_backpressure_instead_of_dropping() {
-    let prefix = unique_prefix("backpressure");
-    let transport = Transport::new("controller", &prefix).unwrap();
+    let transport = process("controller", "backpressure");
     let opts = TopicOptions::default()
         .with_buffer_size(1)
         .with_overflow(Overflow::Block {
@@ -291,8 +264,7 @@ fn blocking_overflow_reports_backpressure_instead_of_dropping() {
 
 #[test]
 fn loss_at_a_not_yet_connected_subscriber_is_reported() {
-    let prefix = unique_prefix("undelivered");
-    let transport = Transport::new("controller", &prefix).unwrap();
+    let transport = process("controller", "undelivered");
     let opts = TopicOptions::default().with_buffer_size(1);
     let subscriber = transport.subscriber(COMMAND, opts).unwrap();
     let publisher = transport.publisher(COMMAND, opts).unwrap();
@@ -316,8 +288,7 @@ fn loss_at_a_not_yet_connected_subscriber_is_reported() {
 
 #[test]
 fn overwrite_keeps_the_newest() {
-    let prefix = unique_prefix("overwrite");
-    let transport = Transport::new("mocap-feed", &prefix).unwrap();
+    let transport = process("mocap-feed", "overwrite");
     let opts = TopicOptions::latest();
     let subscriber = transport.subscriber(COMMAND, opts).unwrap();
     let publisher = transport.publisher(COMMAND, opts).unwrap();
@@ -330,8 +301,7 @@ fn overwrite_keeps_the_newest() {
 
 #[test]
 fn history_reaches_a_late_subscriber_at_the_next_send() {
-    let prefix = unique_prefix("history");
-    let transport = Transport::new("learner", &prefix).unwrap();
+    let transport = process("learner", "history");
     let opts = TopicOptions::default().with_history_size(1);
     let publisher = transport.publisher(COMMAND, opts).unwrap();
     assert_eq!(publisher.send(&command(1)).unwrap(), 0);
@@ -346,14 +316,10 @@ fn history_reaches_a_late_subscriber_at_the_next_send() {
 
 #[test]
 fn a_leaving_publisher_is_reported() {
-    let prefix = unique_prefix("publisher_left");
-    let transport = Transport::new("controller", &prefix).unwrap();
-    let subscriber = open_subscriber(&transport, COMMAND);
-    let reactor = transport.reactor().unwrap();
-    let mut waiter = reactor.waiter();
-    let key = waiter.attach(&subscriber).unwrap();
+    let controller = Listening::new("controller", "publisher_left", COMMAND);
+    let (mut waiter, key) = controller.waiter();
 
-    let publisher = open_publisher(&transport, COMMAND);
+    let publisher = open_publisher(&controller.transport, COMMAND);
     drop(publisher);
     let wake = waiter.wait(PATIENCE).unwrap();
     assert!(wake.publisher_left(key), "{wake:?}");
@@ -361,19 +327,16 @@ fn a_leaving_publisher_is_reported() {
 
 #[test]
 fn spin_finds_data_without_blocking() {
-    let prefix = unique_prefix("spin");
-    let transport = Transport::new("bench", &prefix).unwrap();
-    let subscriber = open_subscriber(&transport, COMMAND);
-    let publisher = open_publisher(&transport, COMMAND);
-    let reactor = transport.reactor().unwrap();
-    let mut waiter = reactor.waiter();
+    let bench = Listening::new("bench", "spin", COMMAND);
+    let publisher = open_publisher(&bench.transport, COMMAND);
+    let mut waiter = bench.reactor.waiter();
     waiter.set_spin(Duration::from_micros(200));
-    let key = waiter.attach(&subscriber).unwrap();
+    let key = waiter.attach(&bench.sub).unwrap();
     for seq in 0..3 {
         publisher.send(&command(seq)).unwrap();
         let wake = waiter.wait(PATIENCE).unwrap();
         assert!(wake.has_data(key), "{wake:?}");
-        assert_eq!(subscriber.recv_latest().unwrap().unwrap().header.seq, seq);
+        assert_eq!(bench.sub.recv_latest().unwrap().unwrap().header.seq, seq);
     }
     // Nothing sent: the spin runs out, then the wait times out.
     let wake = waiter.wait(Duration::from_millis(20)).unwrap();
@@ -382,8 +345,7 @@ fn spin_finds_data_without_blocking() {
 
 #[test]
 fn waiting_on_nothing_is_an_error() {
-    let prefix = unique_prefix("empty");
-    let transport = Transport::new("learner", &prefix).unwrap();
+    let transport = process("learner", "empty");
     let reactor = transport.reactor().unwrap();
     let mut waiter = reactor.waiter();
     assert!(matches!(

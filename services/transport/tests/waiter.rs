@@ -8,7 +8,7 @@
 
 mod common;
 
-use common::unique_prefix;
+use common::{process, unique_prefix, Listening};
 use quad_ilc_core::msg::{Command, Header};
 use quad_ilc_transport::{Overflow, Topic, TopicOptions, Transport, TransportError};
 use std::time::Duration;
@@ -111,14 +111,10 @@ fn wait_for_skips_rejected_samples_and_returns_the_accepted_one() {
 
 #[test]
 fn wait_for_times_out_with_the_topic_named() {
-    let prefix = unique_prefix("wait_for_timeout");
-    let b = Transport::new("b", &prefix).unwrap();
-    let sub = b.subscriber(COMMAND, lossless(4)).unwrap();
-    let reactor = b.reactor().unwrap();
-    let mut waiter = reactor.waiter();
-    waiter.attach(&sub).unwrap();
+    let b = Listening::with_options("b", "wait_for_timeout", COMMAND, lossless(4));
+    let (mut waiter, _) = b.waiter();
     let err = waiter
-        .wait_for(&sub, Duration::from_millis(20), |_| true)
+        .wait_for(&b.sub, Duration::from_millis(20), |_| true)
         .unwrap_err();
     assert!(matches!(err, TransportError::TimedOut { .. }), "{err}");
     assert!(err.to_string().contains("'command'"), "{err}");
@@ -126,8 +122,7 @@ fn wait_for_times_out_with_the_topic_named() {
 
 #[test]
 fn wait_for_refuses_a_subscriber_that_is_not_attached() {
-    let prefix = unique_prefix("wait_for_unattached");
-    let b = Transport::new("b", &prefix).unwrap();
+    let b = process("b", "wait_for_unattached");
     let attached = b.subscriber(OTHER, lossless(4)).unwrap();
     let sub = b.subscriber(COMMAND, lossless(4)).unwrap();
     let reactor = b.reactor().unwrap();
@@ -139,18 +134,14 @@ fn wait_for_refuses_a_subscriber_that_is_not_attached() {
 
 #[test]
 fn stop_handle_ends_waits_as_shutdown() {
-    let prefix = unique_prefix("stop_handle");
-    let b = Transport::new("b", &prefix).unwrap();
-    let sub = b.subscriber(COMMAND, lossless(4)).unwrap();
-    let stop = b.stop_handle();
-    let reactor = b.reactor().unwrap();
-    let mut waiter = reactor.waiter();
-    waiter.attach(&sub).unwrap();
+    let b = Listening::with_options("b", "stop_handle", COMMAND, lossless(4));
+    let stop = b.transport.stop_handle();
+    let (mut waiter, _) = b.waiter();
     assert!(!waiter.wait(Duration::from_millis(1)).unwrap().shutdown());
     stop.stop();
     assert!(stop.is_stopped());
     assert!(waiter.wait(PATIENCE).unwrap().shutdown());
-    assert_eq!(waiter.wait_for(&sub, PATIENCE, |_| true).unwrap(), None);
+    assert_eq!(waiter.wait_for(&b.sub, PATIENCE, |_| true).unwrap(), None);
 }
 
 /// Sends `n` samples as fast as the blocking topic allows and checks that the
