@@ -959,10 +959,12 @@ mod tests {
     fn default_matches_reference_numbers() {
         let e = default_eight();
         let s = e.summary();
+        // Paper: T = 3.3 s, mean speed 4 m/s, top speed 6 m/s; notes: 3.286 s,
+        // 4.05 m/s, 6.02 m/s, spline 0.933 s, semicircle 0.710 s.
         assert!((s.period_s - 3.286).abs() < 0.005, "{s:?}");
-        assert!((s.mean_speed_mps - 4.05).abs() < 0.02, "{s:?}");
-        assert!((s.max_speed_mps - 6.02).abs() < 0.02, "{s:?}");
-        assert!((s.spline_time_s - 0.933).abs() < 0.002, "{s:?}");
+        assert!((s.mean_speed_mps - 4.05).abs() < 0.01, "{s:?}");
+        assert!((s.max_speed_mps - 6.02).abs() < 0.01, "{s:?}");
+        assert!((s.spline_time_s - 0.933).abs() < 0.001, "{s:?}");
         assert!((s.circle_time_s - 0.710).abs() < 0.001, "{s:?}");
         assert!((s.max_thrust_mps2 - 17.65).abs() < 1e-6, "{s:?}");
         // The rate bound binds on the splines.
@@ -1107,6 +1109,13 @@ mod tests {
         msg
     }
 
+    /// `err` of the default parameters with `change` applied.
+    fn err_with(change: impl FnOnce(&mut FigureEightParams)) -> String {
+        let mut p = FigureEightParams::default();
+        change(&mut p);
+        err(p)
+    }
+
     #[test]
     fn invalid_parameters_are_rejected_with_their_name() {
         let d = FigureEightParams::default();
@@ -1161,32 +1170,24 @@ mod tests {
 
     #[test]
     fn infeasible_bounds_are_rejected_with_their_name() {
-        let d = FigureEightParams::default();
         // Just above the rate on the thrust-limited circle (about 210.9 °/s) the
         // circle keeps its full speed, and every spline that keeps the rate below
         // the bound pushes the thrust above a_max right after a junction.
-        let msg = err(FigureEightParams {
-            rate_max_dps: 211.0,
-            ..d
-        });
+        let msg = err_with(|p| p.rate_max_dps = 211.0);
         assert!(
             msg.starts_with("no spline duration satisfies rate_max_dps = 211, thrust_max_mps2"),
             "{msg}"
         );
         // A level maneuver needs only g at the crossing of the splines.
-        let msg = err(FigureEightParams {
-            thrust_min_mps2: 10.0,
-            ..d
-        });
+        let msg = err_with(|p| p.thrust_min_mps2 = 10.0);
         assert!(
             msg.starts_with("no spline duration satisfies thrust_min_mps2 = 10"),
             "{msg}"
         );
         // A rate bound that reduces the circle speed below what thrust_min allows.
-        let msg = err(FigureEightParams {
-            thrust_min_mps2: 15.0,
-            rate_max_dps: 100.0,
-            ..d
+        let msg = err_with(|p| {
+            p.thrust_min_mps2 = 15.0;
+            p.rate_max_dps = 100.0;
         });
         assert!(msg.starts_with("no semicircle speed satisfies thrust_min_mps2 = 15"));
     }

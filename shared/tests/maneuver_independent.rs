@@ -514,19 +514,6 @@ mod maneuver {
     }
 
     #[test]
-    fn paper_numbers() {
-        let (_, e) = &designs()[0];
-        let s = e.summary();
-        // Paper: T = 3.3 s, mean speed 4 m/s, top speed 6 m/s; notes: 3.286 s,
-        // 4.05 m/s, 6.02 m/s, spline 0.933 s, semicircle 0.710 s.
-        assert!((s.period_s - 3.286).abs() < 0.005, "{s:?}");
-        assert!((s.mean_speed_mps - 4.05).abs() < 0.01, "{s:?}");
-        assert!((s.max_speed_mps - 6.02).abs() < 0.01, "{s:?}");
-        assert!((s.spline_time_s - 0.933).abs() < 0.001, "{s:?}");
-        assert!((s.circle_time_s - 0.710).abs() < 0.001, "{s:?}");
-    }
-
-    #[test]
     fn other_sets_differ_sensibly() {
         let d = &designs();
         let base = d[0].1.summary();
