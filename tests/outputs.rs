@@ -48,6 +48,16 @@ fn launch(
     (status, stderr)
 }
 
+/// [`launch`] starting from the learnt correction in `corrections`.
+fn launch_from(
+    config: &Path,
+    out: &Path,
+    prefix: &str,
+    corrections: &str,
+) -> (std::process::ExitStatus, String) {
+    launch(config, out, prefix, &["--corrections", corrections])
+}
+
 /// The measured iterations of summary.json.
 fn summary(out: &Path) -> Vec<Value> {
     let v: Value =
@@ -355,12 +365,7 @@ fn corrections_from_a_run_start_the_next_one_near_convergence_in_simulate_and_la
     );
 
     // The controller and the learner start from it too: launch reproduces it.
-    let (status, stderr) = launch(
-        &one,
-        &dir.join("launched"),
-        &prefix,
-        &["--corrections", file_arg],
-    );
+    let (status, stderr) = launch_from(&one, &dir.join("launched"), &prefix, file_arg);
     assert!(status.success(), "launch --corrections failed:\n{stderr}");
     assert_eq!(
         std::fs::read(dir.join("again/summary.json")).unwrap(),
@@ -396,12 +401,7 @@ fn corrections_for_another_harmonic_count_or_maneuver_are_refused_with_exit_2() 
             "{err}"
         );
 
-        let (status, stderr) = launch(
-            &other,
-            &dir.join("refused-launch"),
-            &prefix,
-            &["--corrections", file_arg],
-        );
+        let (status, stderr) = launch_from(&other, &dir.join("refused-launch"), &prefix, file_arg);
         assert_eq!(status.code(), Some(2), "launch {name}: {stderr}");
         assert!(stderr.contains(needle), "{stderr}");
         assert!(support::pids_with(&prefix).is_empty(), "nothing started");

@@ -2,6 +2,9 @@
 
 use serde::Serialize;
 
+/// 1, 5 and 15 minute load averages (`/proc/loadavg`).
+pub type LoadAverages = [f64; 3];
+
 /// The machine, as far as it affects latency.
 #[derive(Debug, Clone, Serialize)]
 pub struct Machine {
@@ -15,9 +18,9 @@ pub struct Machine {
     pub clocksource: String,
     /// 1, 5 and 15 minute load averages when the benchmark started: other
     /// work on the machine competes for the same cores.
-    pub loadavg_at_start: [f64; 3],
+    pub loadavg_at_start: LoadAverages,
     /// The same when it ended.
-    pub loadavg_at_end: [f64; 3],
+    pub loadavg_at_end: LoadAverages,
 }
 
 impl Machine {
@@ -46,8 +49,8 @@ impl Machine {
     }
 }
 
-/// 1, 5 and 15 minute load averages.
-pub fn loadavg() -> [f64; 3] {
+/// The load averages now.
+pub fn loadavg() -> LoadAverages {
     let mut out = [0.0; 3];
     for (slot, value) in out.iter_mut().zip(read("/proc/loadavg").split_whitespace()) {
         *slot = value.parse().unwrap_or(0.0);

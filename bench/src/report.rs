@@ -54,6 +54,9 @@ struct HopJson {
     stats: Stats,
 }
 
+/// A figure per process name (CPU time, CPU share).
+type PerProcess = BTreeMap<String, f64>;
+
 #[derive(Debug, Serialize)]
 struct RunJson {
     strategy: &'static str,
@@ -68,8 +71,8 @@ struct RunJson {
     hops: Vec<HopJson>,
     jitter_us: Stats,
     period_actual_us: Stats,
-    cpu_time_s: BTreeMap<String, f64>,
-    cpu_percent: BTreeMap<String, f64>,
+    cpu_time_s: PerProcess,
+    cpu_percent: PerProcess,
     learner_update_us: Stats,
     udp_samples: u64,
     udp_lost: u64,
@@ -78,8 +81,8 @@ struct RunJson {
     udp_end_to_end_us: Stats,
     udp_hops: Vec<HopJson>,
     udp_jitter_us: Stats,
-    udp_cpu_time_s: BTreeMap<String, f64>,
-    udp_cpu_percent: BTreeMap<String, f64>,
+    udp_cpu_time_s: PerProcess,
+    udp_cpu_percent: PerProcess,
     ipc_floor_us: Stats,
     ipc_floor_rtt_us: Stats,
     ipc_paced_us: Stats,
@@ -120,7 +123,7 @@ fn hops_json(chain: &ChainResult) -> Vec<HopJson> {
         .collect()
 }
 
-fn cpu_maps(cpu: &[CpuUse], window_s: f64) -> (BTreeMap<String, f64>, BTreeMap<String, f64>) {
+fn cpu_maps(cpu: &[CpuUse], window_s: f64) -> (PerProcess, PerProcess) {
     let total = cpu.iter().map(|c| (c.name.clone(), c.total_s)).collect();
     let percent = cpu
         .iter()
