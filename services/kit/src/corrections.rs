@@ -27,6 +27,17 @@ pub fn save(file: &CorrectionsFile, path: &Path) -> Result<(), CorrectionsError>
     std::fs::write(path, file.to_toml()).map_err(|e| io_error(path, e))
 }
 
+/// The start of a run of `cfg` from `--corrections FILE` when it is given:
+/// the second part of [`load_start`].
+pub fn start_from(
+    path: Option<&Path>,
+    cfg: &Config,
+    maneuver: &FigureEight,
+) -> Result<Option<Correction>, ConfigError> {
+    path.map(|p| load_start(p, cfg, maneuver).map(|(_, start)| start))
+        .transpose()
+}
+
 /// Loads `path` and prepares it as the start of a run of `cfg` (the services'
 /// `--corrections FILE`): the correction as learnt, and moved to the
 /// schedule's first λ by (29). Errors are configuration errors (exit 2).

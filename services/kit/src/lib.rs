@@ -189,6 +189,44 @@ pub fn service_main(
     }
 }
 
+/// Warns once when an input stops arriving in real time: the wake-up of a
+/// missed deadline (see `Waiter::attach_with_deadline` with
+/// `launch.stale_timeout_s`) logs `no <what> for <s> s`, and nothing more
+/// until the input has flowed again ([`StaleWatch::fresh`]). In lockstep a
+/// deadline says nothing about the input and is not reported.
+#[derive(Debug)]
+pub struct StaleWatch {
+    what: &'static str,
+    limit_s: f64,
+    real_time: bool,
+    reported: bool,
+}
+
+impl StaleWatch {
+    /// A watch of the input `what` of the service of `kit`.
+    pub fn new(what: &'static str, kit: &ServiceKit) -> Self {
+        Self {
+            what,
+            limit_s: kit.cfg.launch.stale_timeout_s,
+            real_time: kit.clock() == ClockMode::RealTime,
+            reported: false,
+        }
+    }
+
+    /// After a wake-up: `missed` is whether the input's deadline passed.
+    pub fn check(&mut self, missed: bool) {
+        if missed && self.real_time && !self.reported {
+            tracing::warn!("no {} for {} s", self.what, self.limit_s);
+            self.reported = true;
+        }
+    }
+
+    /// The input arrived: its next outage is reported again.
+    pub fn fresh(&mut self) {
+        self.reported = false;
+    }
+}
+
 /// What a running service is given: its configuration, its transport (one
 /// iceoryx2 node), a reactor for its waiter, and the settings of the common
 /// command line.

@@ -33,8 +33,7 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
         cfg.experiment.control_rate_hz,
     )
     .with_safety(cfg.safety.clone(), maneuver.clone());
-    if let Some(path) = corrections_file {
-        let start = quad_ilc_kit::corrections::load_start(path, cfg, &maneuver)?.1;
+    if let Some(start) = quad_ilc_kit::corrections::start_from(corrections_file, cfg, &maneuver)? {
         learner.start_from(&start);
     }
     let corrections = kit.publisher(topics::CORRECTION)?;

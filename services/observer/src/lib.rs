@@ -10,7 +10,7 @@ use quad_ilc_core::config::ClockMode;
 use quad_ilc_core::dynamics::PlantModel;
 use quad_ilc_core::msg::{Command, StateEstimate};
 use quad_ilc_core::observer::Observer;
-use quad_ilc_kit::{secs, topics, ServiceKit};
+use quad_ilc_kit::{secs, topics, ServiceKit, StaleWatch};
 use quad_ilc_transport::{mono_ns, Publisher};
 use std::time::Duration;
 
@@ -33,23 +33,20 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
     waiter.attach(&commands)?;
     tracing::info!("observer running");
     let mut rejected = 0u64;
-    let mut stale_reported = false;
+    let mut stale = StaleWatch::new("mocap sample", kit);
     let mut last_command_tick: Option<u64> = None;
     loop {
         let wake = waiter.wait(Duration::from_secs(1))?;
         if wake.shutdown() {
             return Ok(());
         }
-        if wake.missed_deadline(mocap_key) && clock == ClockMode::RealTime && !stale_reported {
-            tracing::warn!("no mocap sample for {} s", cfg.launch.stale_timeout_s);
-            stale_reported = true;
-        }
+        stale.check(wake.missed_deadline(mocap_key));
         while let Some(c) = commands.try_recv()? {
             take(&c, &mut observer, &mut last_command_tick);
         }
         while let Some(sample) = mocap.try_recv()? {
             let received = mono_ns();
-            stale_reported = false;
+            stale.fresh();
             let tick = sample.header.tick;
             let behind = |last: Option<u64>| last.is_none_or(|t| t + 1 < tick);
             if clock == ClockMode::Lockstep && tick > 0 && behind(last_command_tick) {
