@@ -9,7 +9,7 @@ use quad_ilc_test_support as support;
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::time::Duration;
 use support::{assert_clean, Guard};
 
@@ -27,23 +27,14 @@ const CSV_FILES: [(&str, bool); 7] = [
 ];
 
 fn simulate(config: &Path, out: &Path, extra: &[&str]) -> Output {
-    Command::new(support::bin("quad-ilc"))
-        .args(["simulate", "--config"])
-        .arg(config)
-        .arg("--out")
-        .arg(out)
+    support::simulate_cmd(config, out)
         .args(extra)
         .output()
         .expect("simulate runs")
 }
 
 fn simulate_ok(config: &Path, out: &Path, extra: &[&str]) {
-    let o = simulate(config, out, extra);
-    assert!(
-        o.status.success(),
-        "simulate failed:\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    support::run_ok(support::simulate_cmd(config, out).args(extra));
 }
 
 fn launch(
@@ -55,6 +46,16 @@ fn launch(
     let mut g = Guard::spawn(support::launch_cmd(config, out, prefix).args(extra));
     let (status, _, stderr) = g.wait_bounded(Duration::from_secs(240));
     (status, stderr)
+}
+
+/// [`launch`] starting from the learnt correction in `corrections`.
+fn launch_from(
+    config: &Path,
+    out: &Path,
+    prefix: &str,
+    corrections: &str,
+) -> (std::process::ExitStatus, String) {
+    launch(config, out, prefix, &["--corrections", corrections])
 }
 
 /// The measured iterations of summary.json.
@@ -364,12 +365,7 @@ fn corrections_from_a_run_start_the_next_one_near_convergence_in_simulate_and_la
     );
 
     // The controller and the learner start from it too: launch reproduces it.
-    let (status, stderr) = launch(
-        &one,
-        &dir.join("launched"),
-        &prefix,
-        &["--corrections", file_arg],
-    );
+    let (status, stderr) = launch_from(&one, &dir.join("launched"), &prefix, file_arg);
     assert!(status.success(), "launch --corrections failed:\n{stderr}");
     assert_eq!(
         std::fs::read(dir.join("again/summary.json")).unwrap(),
@@ -405,12 +401,7 @@ fn corrections_for_another_harmonic_count_or_maneuver_are_refused_with_exit_2() 
             "{err}"
         );
 
-        let (status, stderr) = launch(
-            &other,
-            &dir.join("refused-launch"),
-            &prefix,
-            &["--corrections", file_arg],
-        );
+        let (status, stderr) = launch_from(&other, &dir.join("refused-launch"), &prefix, file_arg);
         assert_eq!(status.code(), Some(2), "launch {name}: {stderr}");
         assert!(stderr.contains(needle), "{stderr}");
         assert!(support::pids_with(&prefix).is_empty(), "nothing started");

@@ -10,7 +10,7 @@
 
 use crate::dynamics::AxisDynamics;
 use crate::math::{Mat3, Vec3, GRAVITY};
-use crate::validate::{check_range, ConfigError};
+use crate::validate::{check_ranges, ConfigError};
 use serde::{Deserialize, Serialize};
 
 /// Controller parameters.
@@ -69,32 +69,19 @@ impl Default for ControllerConfig {
 impl ControllerConfig {
     /// Checks every field against its accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range("controller.tau_xy_s", self.tau_xy_s, 0.01, 10.0)?;
-        check_range("controller.zeta_xy", self.zeta_xy, 0.05, 5.0)?;
-        check_range("controller.tau_z_s", self.tau_z_s, 0.01, 10.0)?;
-        check_range("controller.zeta_z", self.zeta_z, 0.05, 5.0)?;
-        check_range("controller.tau_rp_s", self.tau_rp_s, 0.001, 1.0)?;
-        check_range("controller.yaw_gain_per_s", self.yaw_gain_per_s, 0.0, 100.0)?;
-        check_range(
-            "controller.thrust_max_mps2",
-            self.thrust_max_mps2,
-            GRAVITY,
-            200.0,
-        )?;
-        check_range(
-            "controller.thrust_min_mps2",
-            self.thrust_min_mps2,
-            0.0,
-            GRAVITY,
-        )?;
-        check_range("controller.rate_max_dps", self.rate_max_dps, 1.0, 10_000.0)?;
-        check_range("controller.tilt_max_deg", self.tilt_max_deg, 1.0, 89.0)?;
-        check_range(
-            "controller.latency_compensation_s",
-            self.latency_compensation_s,
-            0.0,
-            0.5,
-        )?;
+        check_ranges!(self, "controller", {
+            tau_xy_s: 0.01, 10.0;
+            zeta_xy: 0.05, 5.0;
+            tau_z_s: 0.01, 10.0;
+            zeta_z: 0.05, 5.0;
+            tau_rp_s: 0.001, 1.0;
+            yaw_gain_per_s: 0.0, 100.0;
+            thrust_max_mps2: GRAVITY, 200.0;
+            thrust_min_mps2: 0.0, GRAVITY;
+            rate_max_dps: 1.0, 10_000.0;
+            tilt_max_deg: 1.0, 89.0;
+            latency_compensation_s: 0.0, 0.5;
+        });
         Ok(())
     }
 
@@ -199,6 +186,11 @@ mod tests {
         PositionController::new(ControllerConfig::default())
     }
 
+    /// The output for a level vehicle at rest at the origin, set point `setpoint`.
+    fn level_at_rest(setpoint: Vec3) -> ControlOutput {
+        ctl().compute(&setpoint, &Vec3::zeros(), &Vec3::zeros(), &Mat3::identity())
+    }
+
     #[test]
     fn hover_at_set_point_commands_g_and_no_rates() {
         let out = ctl().compute(
@@ -231,12 +223,7 @@ mod tests {
         // 0.1225 m behind in x at rest: p̈̂1 = 0.1225/0.1225 = 1 m/s²; level R = I,
         // a = g; R̂13 = 1/g; Ṙ13 = (1/g)/0.04; (9) with R = I: ω_y = −(−R11)·… :
         // ω_x = R21·Ṙ13 − R11·Ṙ23 = 0, ω_y = R22·Ṙ13 − R12·Ṙ23 = Ṙ13.
-        let out = ctl().compute(
-            &Vec3::new(0.1225, 0.0, 0.0),
-            &Vec3::zeros(),
-            &Vec3::zeros(),
-            &Mat3::identity(),
-        );
+        let out = level_at_rest(Vec3::new(0.1225, 0.0, 0.0));
         assert!((out.desired_acceleration.x - 1.0).abs() < 1e-12);
         let r13_dot = (1.0 / GRAVITY) / 0.04;
         assert!(out.body_rates.x.abs() < 1e-12);
@@ -266,12 +253,7 @@ mod tests {
 
     #[test]
     fn outputs_are_clamped_to_eq3_eq4() {
-        let out = ctl().compute(
-            &Vec3::new(50.0, 0.0, 50.0),
-            &Vec3::zeros(),
-            &Vec3::zeros(),
-            &Mat3::identity(),
-        );
+        let out = level_at_rest(Vec3::new(50.0, 0.0, 50.0));
         assert_eq!(out.thrust, 20.0);
         assert!(out
             .body_rates

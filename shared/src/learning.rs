@@ -1,6 +1,7 @@
 //! The iteration-domain learning law of Sections III–IV and its schedule (V-B).
 //!
 //! - [`transfer_function`]: the nominal closed loop G(ω) of (18).
+//! - [`max_norm`]: the largest ‖E(kΩ0)‖ of an iteration.
 //! - [`update`]: P̄^{i+1}(kΩ0) = P̄^i(kΩ0) − γ^i G^{-1}(kΩ0) E^i(kΩ0), eq. (19).
 //! - [`StepSize`]: γ^i of (30), or a constant.
 //! - [`transfer_speed`]: eq. (29), the correction moved from speed λ1 to λ2.
@@ -18,9 +19,15 @@ use crate::msg::Event;
 use crate::msg::{
     self, Correction, Header, LearnerStatus, PeriodBoundary, SetpointSample, MAX_HARMONICS,
 };
-use crate::validate::{check_range, ConfigError};
+use crate::validate::{check_range, check_ranges, ConfigError};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use std::f64::consts::PI;
+
+/// The largest of some norms ‖E(kΩ0)‖ (0 for none): the figure the learner
+/// logs and the recordings carry as `max_coefficient_norm_m`.
+pub fn max_norm(norms: &[f64]) -> f64 {
+    norms.iter().cloned().fold(0.0, f64::max)
+}
 
 /// G(ω) of eq. (18) for one axis: `1 / (1 − τ²ω² + 2jζτω)`.
 pub fn transfer_function(axis: AxisDynamics, omega: f64) -> Complex {
@@ -199,36 +206,13 @@ impl LearningConfig {
                 });
             }
         }
-        check_range(
-            "learning.settle_periods",
-            self.settle_periods as f64,
-            1.0,
-            100.0,
-        )?;
-        check_range(
-            "learning.measure_periods",
-            self.measure_periods as f64,
-            1.0,
-            100.0,
-        )?;
-        check_range(
-            "learning.max_missing_fraction",
-            self.max_missing_fraction,
-            0.0,
-            0.9,
-        )?;
-        check_range(
-            "learning.saturation_hold_s",
-            self.saturation_hold_s,
-            0.0,
-            10.0,
-        )?;
-        check_range(
-            "learning.saturation_dominated_share",
-            self.saturation_dominated_share,
-            0.0,
-            1.0,
-        )?;
+        check_ranges!(self, "learning", {
+            settle_periods: 1.0, 100.0;
+            measure_periods: 1.0, 100.0;
+            max_missing_fraction: 0.0, 0.9;
+            saturation_hold_s: 0.0, 10.0;
+            saturation_dominated_share: 0.0, 1.0;
+        });
         Ok(())
     }
 }
@@ -280,37 +264,14 @@ impl Default for SafetyConfig {
 impl SafetyConfig {
     /// Checks every field against its accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        check_range(
-            "safety.guard_growth_factor",
-            self.guard_growth_factor,
-            1.0,
-            100.0,
-        )?;
-        check_range(
-            "safety.guard_peak_error_m",
-            self.guard_peak_error_m,
-            0.001,
-            1000.0,
-        )?;
-        check_range("safety.guard_floor_m", self.guard_floor_m, 0.0, 100.0)?;
-        check_range(
-            "safety.guard_window",
-            self.guard_window as f64,
-            0.0,
-            10_000.0,
-        )?;
-        check_range(
-            "safety.guard_step_reduction",
-            self.guard_step_reduction,
-            0.01,
-            0.99,
-        )?;
-        check_range(
-            "safety.max_correction_m",
-            self.max_correction_m,
-            0.0,
-            1000.0,
-        )?;
+        check_ranges!(self, "safety", {
+            guard_growth_factor: 1.0, 100.0;
+            guard_peak_error_m: 0.001, 1000.0;
+            guard_floor_m: 0.0, 100.0;
+            guard_window: 0.0, 10_000.0;
+            guard_step_reduction: 0.01, 0.99;
+            max_correction_m: 0.0, 1000.0;
+        });
         for i in 0..3 {
             let key = [
                 "safety.volume_max_m[0]",
@@ -770,7 +731,7 @@ impl Learner {
                 correction: None,
             };
         }
-        let metric = error.norms().iter().cloned().fold(0.0, f64::max);
+        let metric = max_norm(&error.norms());
         if let Some(target) = self.divergence(metric, status.peak_error_m) {
             self.correction = target;
             self.step_scale *= self

@@ -29,14 +29,14 @@ mod link;
 
 use anyhow::Context;
 use bridge::{Bridge, Phase, Request};
-use clap::{Parser, ValueEnum};
+use clap::ValueEnum;
 use link::{Link, Received};
 use quad_ilc_core::config::{ClockMode, Config, ConfigError};
 use quad_ilc_core::hardware::MocapForward;
 use quad_ilc_core::math::GRAVITY;
 use quad_ilc_core::mission::{OperatorCommand, Phase as MissionPhase};
 use quad_ilc_core::msg::{Command, VehicleLink};
-use quad_ilc_kit::{topic_options, topics, CommonArgs};
+use quad_ilc_kit::{service_args, topic_options, topics, CommonArgs};
 use quad_ilc_transport::{mono_ns, Publisher};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -73,12 +73,9 @@ impl Pattern {
     }
 }
 
-/// PX4 offboard bridge of quad-ilc.
-#[derive(Debug, Parser)]
-#[command(version, about)]
+/// The PX4 offboard bridge's own arguments.
+#[derive(Debug, clap::Args)]
 struct Args {
-    #[command(flatten)]
-    common: CommonArgs,
     /// MAVLink connection (overrides `mavlink.connection`), e.g. udpin:0.0.0.0:14540.
     #[arg(long)]
     connection: Option<String>,
@@ -105,9 +102,9 @@ struct Args {
 struct LinkLost;
 
 fn main() -> ExitCode {
-    let args = Args::parse();
+    let args = service_args!(Args);
     quad_ilc_kit::init_tracing();
-    match run_main(&args) {
+    match run_main(&args.common, &args.own) {
         Ok(()) => {
             tracing::info!("mavlink-bridge stopped");
             ExitCode::SUCCESS
@@ -123,9 +120,9 @@ fn main() -> ExitCode {
     }
 }
 
-fn run_main(args: &Args) -> anyhow::Result<()> {
+fn run_main(common: &CommonArgs, args: &Args) -> anyhow::Result<()> {
     quad_ilc_kit::exit_with_parent()?;
-    let mut cfg = quad_ilc_kit::load_config(&args.common)?;
+    let mut cfg = quad_ilc_kit::load_config(common)?;
     if let Some(c) = &args.connection {
         cfg.mavlink.connection = c.clone();
         cfg.mavlink.validate()?;
@@ -160,7 +157,7 @@ fn run_main(args: &Args) -> anyhow::Result<()> {
             cfg.mavlink.offboard_warmup_s
         );
     }
-    run(&cfg, args)
+    run(&cfg, common, args)
 }
 
 /// Where commands come from.
@@ -175,7 +172,7 @@ enum Source {
     },
 }
 
-fn run(cfg: &Config, args: &Args) -> anyhow::Result<()> {
+fn run(cfg: &Config, common: &CommonArgs, args: &Args) -> anyhow::Result<()> {
     let clock = ClockMode::RealTime;
     let start = Instant::now();
     let start_mono = mono_ns();
@@ -193,7 +190,7 @@ fn run(cfg: &Config, args: &Args) -> anyhow::Result<()> {
         bridge.request(Request::Offboard);
     }
 
-    let transport = quad_ilc_kit::open_transport("mavlink-bridge", &args.common)?;
+    let transport = quad_ilc_kit::open_transport("mavlink-bridge", common)?;
     let state_pub = transport.publisher(
         topics::VEHICLE_STATE,
         topic_options(topics::VEHICLE_STATE, clock),

@@ -18,9 +18,8 @@
 //! before that, it writes what it has and prints `stopped messages=N lost=M`.
 
 use anyhow::Context;
-use clap::Parser;
 use quad_ilc_core::config::ClockMode;
-use quad_ilc_kit::{service_main, topic_options, topics, CommonArgs};
+use quad_ilc_kit::{service_args, service_main, topic_options, topics};
 use quad_ilc_recorder::order::Assembler;
 use quad_ilc_recorder::{Recorded, Recording, RecordingMeta, RecordingSummary, Stream};
 use quad_ilc_transport::{Message, Subscriber, Topic, Transport, TransportError};
@@ -31,12 +30,9 @@ use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-/// Recorder of quad-ilc runs (MCAP for Foxglove, CSV for PlotJuggler).
-#[derive(Debug, Parser)]
-#[command(version, about)]
+/// The recorder's own arguments (MCAP for Foxglove, CSV for PlotJuggler).
+#[derive(Debug, clap::Args)]
 struct Args {
-    #[command(flatten)]
-    common: CommonArgs,
     /// Output folder: recording.mcap and csv/ (created if missing).
     #[arg(long)]
     out: PathBuf,
@@ -54,9 +50,9 @@ struct Args {
 const TICK_BUFFER: usize = 1024;
 
 fn main() -> ExitCode {
-    let args = Args::parse();
+    let args = service_args!(Args);
     service_main("recorder", &args.common, |kit| {
-        run(&kit.cfg, &kit.transport, &args)
+        run(&kit.cfg, &kit.transport, &args.own)
     })
 }
 
@@ -82,6 +78,18 @@ fn subscribe<T: Message>(
         }
     }
     Ok(transport.subscriber(topic, base)?)
+}
+
+/// Hands every sample waiting on `subscriber` to the assembler.
+fn drain<T: Message>(
+    subscriber: &Subscriber<T>,
+    wrap: fn(T) -> Recorded,
+    assembler: &mut Assembler,
+) -> Result<(), TransportError> {
+    while let Some(s) = subscriber.try_recv()? {
+        assembler.push(wrap(s));
+    }
+    Ok(())
 }
 
 enum ToWriter {
@@ -173,27 +181,13 @@ fn run(
         let wake = waiter.wait(Duration::from_millis(100))?;
         // Tick streams before the learner's: a status of tick k is published
         // before the command of tick k (see `order`).
-        while let Some(s) = state.try_recv()? {
-            assembler.push(Recorded::State(s));
-        }
-        while let Some(s) = mocap.try_recv()? {
-            assembler.push(Recorded::Mocap(s));
-        }
-        while let Some(s) = estimate.try_recv()? {
-            assembler.push(Recorded::Estimate(s));
-        }
-        while let Some(s) = command.try_recv()? {
-            assembler.push(Recorded::Command(s));
-        }
-        while let Some(s) = setpoint.try_recv()? {
-            assembler.push(Recorded::Setpoint(s));
-        }
-        while let Some(s) = correction.try_recv()? {
-            assembler.push(Recorded::Correction(s));
-        }
-        while let Some(s) = status.try_recv()? {
-            assembler.push(Recorded::Status(s));
-        }
+        drain(&state, Recorded::State, &mut assembler)?;
+        drain(&mocap, Recorded::Mocap, &mut assembler)?;
+        drain(&estimate, Recorded::Estimate, &mut assembler)?;
+        drain(&command, Recorded::Command, &mut assembler)?;
+        drain(&setpoint, Recorded::Setpoint, &mut assembler)?;
+        drain(&correction, Recorded::Correction, &mut assembler)?;
+        drain(&status, Recorded::Status, &mut assembler)?;
         if let Some((tx, _)) = &writer {
             assembler.pop_ready(&mut batch);
             if !batch.is_empty() {
