@@ -7,6 +7,21 @@ use std::path::Path;
 use std::time::Duration;
 use support::{assert_clean, launch_cmd, Guard};
 
+fn read_summary(out: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap()
+}
+
+/// The names of the summary's phases, in order, space-separated.
+fn phase_names(summary: &serde_json::Value) -> String {
+    let names: Vec<&str> = summary["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    names.join(" ")
+}
+
 /// Columns of a CSV file by name.
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
@@ -37,11 +52,9 @@ fn column(names: &[String], rows: &[Vec<f64>], name: &str) -> Vec<f64> {
 
 #[test]
 fn lockstep_mission_flies_from_the_ground_back_to_the_ground_without_a_step() {
-    let (prefix, dir) = support::unique("mission");
     // A short ramp: a change of λ and corrections switching at every update.
-    let cfg = support::write_config(
-        &dir,
-        "ramp.toml",
+    let (prefix, dir, cfg) = support::unique_with_config(
+        "mission",
         "[experiment]\nschedule = \"ramp\"\nlambda_start = 0.9\nlambda_end = 1.0\nlambda_step = 0.1\niterations_per_step = 2\n",
     );
     let out = dir.join("out");
@@ -49,28 +62,11 @@ fn lockstep_mission_flies_from_the_ground_back_to_the_ground_without_a_step() {
     let (status, _, stderr) = g.wait_bounded(Duration::from_secs(300));
     assert!(status.success(), "launch failed:\n{stderr}");
 
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    let summary = read_summary(&out);
     assert_eq!(summary["outcome"], "completed", "{}", summary["phases"]);
-    let phases: Vec<&str> = summary["phases"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|p| p["name"].as_str().unwrap())
-        .collect();
     assert_eq!(
-        phases,
-        [
-            "preflight",
-            "takeoff",
-            "hover",
-            "entry",
-            "learning",
-            "exit",
-            "hover",
-            "land",
-            "landed"
-        ]
+        phase_names(&summary),
+        "preflight takeoff hover entry learning exit hover land landed"
     );
     // Iteration 0 and two updates at each of the two speeds.
     assert_eq!(summary["iterations"].as_array().unwrap().len(), 5);
@@ -163,10 +159,8 @@ fn ctl(request: &str, prefix: &str) {
 
 #[test]
 fn real_time_mission_starts_on_command_and_an_abort_ends_in_a_landing() {
-    let (prefix, dir) = support::unique("abort");
-    let cfg = support::write_config(
-        &dir,
-        "rt.toml",
+    let (prefix, dir, cfg) = support::unique_with_config(
+        "abort",
         "[experiment]\nlambda = 0.7\niterations = 10\n[launch]\nclock = \"real-time\"\n[mission]\nrequire_operator_start = true\n",
     );
     let out = dir.join("out");
@@ -193,19 +187,9 @@ fn real_time_mission_starts_on_command_and_an_abort_ends_in_a_landing() {
     let tail = stderr.wait_for("phase landed", Duration::from_secs(60));
     let (status, _, rest) = g.wait_bounded(Duration::from_secs(120));
     assert!(status.success(), "launch failed:\n{tail:?}\n{rest}");
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    let summary = read_summary(&out);
     assert_eq!(summary["outcome"], "aborted: operator abort");
-    let phases: Vec<&str> = summary["phases"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|p| p["name"].as_str().unwrap())
-        .collect();
-    assert_eq!(
-        &phases[phases.len() - 4..],
-        ["learning", "abort", "land", "landed"],
-        "{phases:?}"
-    );
+    let phases = phase_names(&summary);
+    assert!(phases.ends_with("learning abort land landed"), "{phases}");
     assert_clean(&prefix);
 }

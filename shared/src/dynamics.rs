@@ -16,7 +16,7 @@
 use crate::math::{Quat, Vec3, GRAVITY};
 use crate::msg::{self, Command, Header, VehicleState};
 use crate::rng::Rng;
-use crate::validate::{check_range, ConfigError};
+use crate::validate::{check_ranges, ConfigError};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
@@ -187,68 +187,25 @@ impl PlantConfig {
 
     /// Checks every field against its accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let ranges = [
-            ("plant.rate_hz", self.rate_hz, 100.0, 100_000.0),
-            (
-                "plant.thrust_max_mps2",
-                self.thrust_max_mps2,
-                GRAVITY,
-                200.0,
-            ),
-            ("plant.thrust_min_mps2", self.thrust_min_mps2, 0.0, GRAVITY),
-            ("plant.rate_max_dps", self.rate_max_dps, 1.0, 10_000.0),
-            ("plant.thrust_lag_s", self.thrust_lag_s, 0.0, 1.0),
-            ("plant.rotor_slew_per_s", self.rotor_slew_per_s, 0.0, 1000.0),
-            ("plant.rate_lag_s", self.rate_lag_s, 0.0, 1.0),
-            (
-                "plant.angular_accel_max_radps2",
-                self.angular_accel_max_radps2,
-                0.0,
-                1e5,
-            ),
-            (
-                "plant.torque_authority_per_m",
-                self.torque_authority_per_m,
-                0.0,
-                1000.0,
-            ),
-            (
-                "plant.drag_horizontal_per_s",
-                self.drag_horizontal_per_s,
-                0.0,
-                10.0,
-            ),
-            (
-                "plant.drag_vertical_per_s",
-                self.drag_vertical_per_s,
-                0.0,
-                10.0,
-            ),
-            (
-                "plant.drag_quadratic_per_m",
-                self.drag_quadratic_per_m,
-                0.0,
-                1.0,
-            ),
-            ("plant.thrust_gain", self.thrust_gain, 0.5, 2.0),
-            ("plant.command_latency_s", self.command_latency_s, 0.0, 0.5),
-            ("plant.gust_std_mps", self.gust_std_mps, 0.0, 20.0),
-            (
-                "plant.gust_vertical_std_mps",
-                self.gust_vertical_std_mps,
-                0.0,
-                20.0,
-            ),
-            (
-                "plant.gust_time_constant_s",
-                self.gust_time_constant_s,
-                0.01,
-                1000.0,
-            ),
-        ];
-        for (key, value, lo, hi) in ranges {
-            check_range(key, value, lo, hi)?;
-        }
+        check_ranges!(self, "plant", {
+            rate_hz: 100.0, 100_000.0;
+            thrust_max_mps2: GRAVITY, 200.0;
+            thrust_min_mps2: 0.0, GRAVITY;
+            rate_max_dps: 1.0, 10_000.0;
+            thrust_lag_s: 0.0, 1.0;
+            rotor_slew_per_s: 0.0, 1000.0;
+            rate_lag_s: 0.0, 1.0;
+            angular_accel_max_radps2: 0.0, 1e5;
+            torque_authority_per_m: 0.0, 1000.0;
+            drag_horizontal_per_s: 0.0, 10.0;
+            drag_vertical_per_s: 0.0, 10.0;
+            drag_quadratic_per_m: 0.0, 1.0;
+            thrust_gain: 0.5, 2.0;
+            command_latency_s: 0.0, 0.5;
+            gust_std_mps: 0.0, 20.0;
+            gust_vertical_std_mps: 0.0, 20.0;
+            gust_time_constant_s: 0.01, 1000.0;
+        });
         if self.rotor_slew_per_s > 0.0 && self.thrust_min_mps2 >= self.thrust_max_mps2 {
             return Err(ConfigError::Invalid {
                 key: "plant.thrust_min_mps2".into(),

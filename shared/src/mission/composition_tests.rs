@@ -162,6 +162,16 @@ fn fly(cfg: &Config, ground: Vec3, abort_at_s: Option<f64>) -> Flown {
     }
 }
 
+impl Flown {
+    /// The phases entered, in order.
+    fn phases(&self) -> Vec<Phase> {
+        self.outs
+            .iter()
+            .filter_map(|o| o.transition.map(|t| t.to))
+            .collect()
+    }
+}
+
 fn largest_step(outs: &[MissionOutput], dt: f64) -> (f64, usize) {
     let mut worst = (0.0, 0);
     for i in 1..outs.len() - 1 {
@@ -194,11 +204,7 @@ fn ground_to_ground_with_learning_as_good_as_the_reference_run() {
         "{:?}",
         flown.outs.last().unwrap()
     );
-    let phases: Vec<Phase> = flown
-        .outs
-        .iter()
-        .filter_map(|o| o.transition.map(|t| t.to))
-        .collect();
+    let phases = flown.phases();
     use Phase::*;
     assert_eq!(
         phases,
@@ -309,11 +315,7 @@ fn an_abort_at_full_speed_decelerates_hovers_and_lands() {
     let last = flown.outs.last().unwrap();
     assert_eq!(last.outcome, Some(Outcome::Aborted(AbortReason::Operator)));
     assert_eq!(last.outcome.unwrap().to_string(), "aborted: operator abort");
-    let phases: Vec<Phase> = flown
-        .outs
-        .iter()
-        .filter_map(|o| o.transition.map(|t| t.to))
-        .collect();
+    let phases = flown.phases();
     use Phase::*;
     assert_eq!(
         phases,

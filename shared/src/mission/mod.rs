@@ -80,7 +80,7 @@ pub use phase::{
     Outcome, PeriodClock, Phase, PreflightChecks, Transition, TransitionReason,
 };
 
-use crate::validate::{check_range, ConfigError};
+use crate::validate::{check_ranges, ConfigError};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -202,85 +202,27 @@ impl Default for MissionConfig {
 impl MissionConfig {
     /// Checks every field against its accepted range.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let ranges = [
-            (
-                "mission.takeoff_speed_mps",
-                self.takeoff_speed_mps,
-                0.05,
-                5.0,
-            ),
-            (
-                "mission.takeoff_accel_mps2",
-                self.takeoff_accel_mps2,
-                0.1,
-                10.0,
-            ),
-            ("mission.land_speed_mps", self.land_speed_mps, 0.05, 3.0),
-            ("mission.land_accel_mps2", self.land_accel_mps2, 0.1, 10.0),
-            (
-                "mission.hover_position_tolerance_m",
-                self.hover_position_tolerance_m,
-                0.005,
-                1.0,
-            ),
-            (
-                "mission.hover_speed_tolerance_mps",
-                self.hover_speed_tolerance_mps,
-                0.005,
-                1.0,
-            ),
-            ("mission.hover_dwell_s", self.hover_dwell_s, 0.0, 30.0),
-            ("mission.hover_timeout_s", self.hover_timeout_s, 1.0, 600.0),
-            ("mission.entry_duration_s", self.entry_duration_s, 0.1, 60.0),
-            ("mission.exit_duration_s", self.exit_duration_s, 0.1, 60.0),
-            (
-                "mission.abort_duration_s",
-                self.abort_duration_s,
-                0.05,
-                60.0,
-            ),
-            (
-                "mission.max_ramp_duration_s",
-                self.max_ramp_duration_s,
-                0.1,
-                600.0,
-            ),
-            ("mission.abort_hold_s", self.abort_hold_s, 0.0, 60.0),
-            (
-                "mission.settle_blend_fraction",
-                self.settle_blend_fraction,
-                0.1,
-                1.0,
-            ),
-            (
-                "mission.touchdown_height_m",
-                self.touchdown_height_m,
-                0.005,
-                0.5,
-            ),
-            (
-                "mission.touchdown_speed_mps",
-                self.touchdown_speed_mps,
-                0.01,
-                1.0,
-            ),
-            (
-                "mission.touchdown_dwell_s",
-                self.touchdown_dwell_s,
-                0.0,
-                10.0,
-            ),
-            ("mission.abort_error_m", self.abort_error_m, 0.05, 100.0),
-            (
-                "mission.estimate_stale_limit_s",
-                self.estimate_stale_limit_s,
-                0.005,
-                5.0,
-            ),
-        ];
-        for (key, value, lo, hi) in ranges {
-            check_range(key, value, lo, hi)?;
-        }
+        check_ranges!(self, "mission", {
+            takeoff_speed_mps: 0.05, 5.0;
+            takeoff_accel_mps2: 0.1, 10.0;
+            land_speed_mps: 0.05, 3.0;
+            land_accel_mps2: 0.1, 10.0;
+            hover_position_tolerance_m: 0.005, 1.0;
+            hover_speed_tolerance_mps: 0.005, 1.0;
+            hover_dwell_s: 0.0, 30.0;
+            hover_timeout_s: 1.0, 600.0;
+            entry_duration_s: 0.1, 60.0;
+            exit_duration_s: 0.1, 60.0;
+            abort_duration_s: 0.05, 60.0;
+            max_ramp_duration_s: 0.1, 600.0;
+            abort_hold_s: 0.0, 60.0;
+            settle_blend_fraction: 0.1, 1.0;
+            touchdown_height_m: 0.005, 0.5;
+            touchdown_speed_mps: 0.01, 1.0;
+            touchdown_dwell_s: 0.0, 10.0;
+            abort_error_m: 0.05, 100.0;
+            estimate_stale_limit_s: 0.005, 5.0;
+        });
         let shortest = self
             .entry_duration_s
             .max(self.exit_duration_s)
