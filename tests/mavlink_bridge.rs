@@ -387,9 +387,17 @@ fn rates_pattern_converts_body_rates_to_frd_and_thrust_through_the_calibration()
 
 #[test]
 fn arming_and_offboard_only_on_request_and_after_the_warm_up() {
+    // The peer enforces PX4's rules: OFFBOARD only after more than 1 s of
+    // setpoints at more than 2 Hz, arming only on command.
     let mut flight = Flight::new(
         "mavarm",
-        &["--duration", "40", "--exit-after-land", "0.5"],
+        &[
+            "--duration",
+            "40",
+            "--exit-after-land",
+            "0.5",
+            "--px4-rules",
+        ],
         "offboard_warmup_s = 1.5\n",
     );
     let (status, stderr) = flight.run(
@@ -442,6 +450,185 @@ fn arming_and_offboard_only_on_request_and_after_the_warm_up() {
     let land = set_mode(&r, 4.0, 6.0);
     assert!(!land.is_empty() && f(&land[0]["t"]) > last_sp);
     assert_eq!(r["final_custom_mode"], (6 << 24) | (4 << 16));
+    // PX4's rules were met: OFFBOARD was never refused, and taken.
+    assert_eq!(
+        r["offboard_refused_at"],
+        serde_json::json!([]),
+        "{}",
+        r["offboard_refused_at"]
+    );
+    assert!(
+        f(&r["offboard_at"]) >= f(&r["armed_at"]),
+        "{} {}",
+        r["offboard_at"],
+        r["armed_at"]
+    );
+}
+
+/// A real-time launch of the whole pipeline against the PX4-rules peer flying
+/// a point mass (`--dynamics`); the simulated mocap samples the vehicle's own
+/// state. The mission waits for the operator and for armed + OFFBOARD.
+struct MissionFlight {
+    prefix: String,
+    dir: PathBuf,
+    report: PathBuf,
+    peer: Guard,
+    launch: Guard,
+    lines: support::Lines,
+}
+
+impl MissionFlight {
+    fn start(tag: &str) -> Self {
+        require_pymavlink();
+        let (prefix, dir) = support::unique(tag);
+        let port = support::free_udp_port();
+        let report = dir.join("peer.json");
+        let peer = start_peer(
+            port,
+            &report,
+            &[
+                "--px4-rules",
+                "--dynamics",
+                "--hover-thrust",
+                "0.5",
+                "--duration",
+                "150",
+                "--progress",
+            ],
+        );
+        let cfg = support::write_config(
+            &dir,
+            "px4.toml",
+            &format!(
+                "[experiment]\nlambda = 0.7\niterations = 20\n\
+                 [launch]\nclock = \"real-time\"\nvehicle = \"mavlink-bridge\"\nmocap_source = \"sim\"\n\
+                 [mission]\nrequire_operator_start = true\nrequire_armed_offboard = true\n\
+                 [mavlink]\nconnection = \"udpout:127.0.0.1:{port}\"\nhover_thrust = 0.5\n\
+                 heartbeat_timeout_s = 20.0\ncommand_timeout_s = 0.5\n"
+            ),
+        );
+        let mut launch = Guard::spawn(&mut support::launch_cmd(&cfg, &dir.join("out"), &prefix));
+        let lines = launch.stderr_lines();
+        MissionFlight {
+            prefix,
+            dir,
+            report,
+            peer,
+            launch,
+            lines,
+        }
+    }
+
+    /// `quad-ilc ctl REQUEST`, which returns once the mission acknowledged it.
+    fn ctl(&self, request: &str) {
+        let out = Command::new(support::bin("quad-ilc"))
+            .args(["ctl", request, "--prefix", &self.prefix, "--wait", "60"])
+            .output()
+            .expect("ctl runs");
+        assert!(
+            out.status.success(),
+            "ctl {request}: {}\nlaunch:\n{}",
+            String::from_utf8_lossy(&out.stderr),
+            self.lines.drain().join("\n")
+        );
+    }
+
+    /// The peer's state now (from its progress file), or null.
+    fn peer_state(&self) -> Value {
+        std::fs::read(self.report.with_extension("json.progress"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
+            .map_or(Value::Null, |p| p["state"].clone())
+    }
+
+    /// Ends the peer (SIGTERM: it writes its report) and reads the report.
+    fn finish_peer(&mut self) -> Value {
+        self.peer.signal(Signal::SIGTERM);
+        let (status, _, stderr) = self.peer.wait_bounded(Duration::from_secs(20));
+        assert!(status.success(), "peer failed:\n{stderr}");
+        read_report(&self.report)
+    }
+}
+
+#[test]
+fn a_mission_against_px4_rules_waits_for_armed_offboard_and_an_abort_lands() {
+    let mut m = MissionFlight::start("px4mission");
+    // Preflight: the set point holds the vehicle on the ground; the bridge
+    // streams it, and nothing arms.
+    m.lines.wait_for("operator keys", Duration::from_secs(60));
+    m.ctl("start");
+    // Acknowledged = the mission took off, which it does only once PX4 reports
+    // armed and OFFBOARD (the bridge asks after its warm-up).
+    m.lines.wait_for("phase takeoff", Duration::from_secs(30));
+    m.lines.wait_for("phase learning", Duration::from_secs(90));
+    m.ctl("abort");
+    m.lines.wait_for("phase landed", Duration::from_secs(60));
+    let (status, _, rest) = m.launch.wait_bounded(Duration::from_secs(60));
+    assert!(status.success(), "launch failed:\n{rest}");
+    let r = m.finish_peer();
+    let summary: Value =
+        serde_json::from_slice(&std::fs::read(m.dir.join("out/summary.json")).unwrap()).unwrap();
+    assert_eq!(
+        summary["outcome"], "aborted: operator abort",
+        "{}",
+        summary["phases"]
+    );
+    // The peer: armed and in OFFBOARD on the operator's start, never refused,
+    // flew (above 1 m), landed and was disarmed by the bridge's request.
+    assert_eq!(r["offboard_refused_at"], serde_json::json!([]));
+    let (armed, offboard) = (f(&r["armed_at"]), f(&r["offboard_at"]));
+    assert!(offboard >= armed, "armed {armed}, offboard {offboard}");
+    let track = r["track"].as_array().expect("track");
+    let height = |row: &Value| f(&row[3]);
+    let top = track.iter().map(height).fold(0.0, f64::max);
+    assert!(top > 1.0, "flew to {top} m");
+    // Before the arming it stayed on the ground.
+    assert!(track
+        .iter()
+        .filter(|row| f(&row[0]) < armed)
+        .all(|row| height(row) == 0.0));
+    let fin = &r["final"];
+    assert!(f(&fin["position_enu"][2]) < 0.05, "{fin}");
+    assert_eq!(fin["armed"], false, "{fin}");
+    assert!(
+        !r["disarmed_at"].is_null(),
+        "not disarmed by request: {r:?}",
+        r = r["disarm_denied_at"]
+    );
+    support::assert_clean(&m.prefix);
+}
+
+#[test]
+fn killing_the_controller_in_flight_ends_in_the_vehicle_failsafe_landing() {
+    let mut m = MissionFlight::start("px4kill");
+    m.lines.wait_for("operator keys", Duration::from_secs(60));
+    m.ctl("start");
+    m.lines.wait_for("phase learning", Duration::from_secs(90));
+    let pid = support::pid_named(&m.prefix, "controller").expect("the controller runs");
+    support::signal(pid, Signal::SIGKILL);
+    // The launcher names the dead process and stops the run.
+    let (status, _, rest) = m.launch.wait_bounded(Duration::from_secs(60));
+    assert!(!status.success(), "{rest}");
+    assert!(rest.contains("controller"), "{rest}");
+    // The vehicle lands by itself: commanded AUTO.LAND (the bridge's safe
+    // mode on stale commands) or PX4's own offboard-loss failsafe.
+    let auto_land = (6 << 24) | (4 << 16);
+    let landed = support::poll_until(Duration::from_secs(30), Duration::from_millis(100), || {
+        let s = m.peer_state();
+        (s["custom_mode"] == auto_land && f(&s["position_enu"][2]) < 0.05).then_some(())
+    });
+    let r = m.finish_peer();
+    let fin = &r["final"];
+    assert!(landed.is_some(), "no failsafe landing: {fin}");
+    assert_eq!(fin["custom_mode"], auto_land, "{fin}");
+    let top = r["track"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|row| f(&row[3]))
+        .fold(0.0, f64::max);
+    assert!(top > 1.0, "it was flying ({top} m)");
+    support::assert_clean(&m.prefix);
 }
 
 #[test]
@@ -517,19 +704,19 @@ fn the_hardware_launch_file_declares_the_hardware_composition() {
     );
     assert!(cfg.mavlink.command_timeout_s <= 0.1);
     assert_eq!(cfg.natnet.version().unwrap(), (4, 1));
-    // The figure-eight fits the set-point volume.
-    let m = &cfg.maneuver;
-    let (x, y) = (m.length_m / 2.0 + m.radius_m, m.radius_m);
-    let (lo, hi) = (cfg.safety.volume_min_m, cfg.safety.volume_max_m);
-    assert!(
-        lo[0] < -x
-            && hi[0] > x
-            && lo[1] < -y
-            && hi[1] > y
-            && lo[2] < m.height_m
-            && hi[2] > m.height_m
-    );
-    quad_ilc_core::maneuver::FigureEight::design(m).unwrap();
+    // The figure-eight (from (0, Rs) over x ∈ [−Rs, L + Rs]) fits the set-point
+    // volume: the mission would not take off otherwise.
+    let eight = quad_ilc_core::maneuver::FigureEight::design(&cfg.maneuver).unwrap();
+    let mission = quad_ilc_core::mission::Mission::new(
+        cfg.mission.clone(),
+        &cfg.safety,
+        eight,
+        cfg.experiment.lambda,
+        None,
+    )
+    .unwrap();
+    assert!(mission.maneuver_fits(), "{:?}", cfg.safety);
+    assert!(cfg.mission.require_operator_start && cfg.mission.require_armed_offboard);
 }
 
 /// Why the launch with the bridge uses the NatNet source: with a real vehicle

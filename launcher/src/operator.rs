@@ -76,7 +76,8 @@ impl Operator {
         })
     }
 
-    /// The number of controllers listening.
+    /// The number of processes listening (connecting new ones, which get the
+    /// latest request from the history).
     pub fn listeners(&self) -> anyhow::Result<usize> {
         self.publisher.update_connections()?;
         Ok(self.publisher.subscriber_count())
@@ -147,7 +148,11 @@ pub fn send_once(prefix: &str, command: OperatorCommand, wait: Duration) -> anyh
                 waited()
             );
         }
-        let wake = waiter.wait(left)?;
+        // A process that subscribes later (the vehicle process starts last)
+        // gets the request from the history once the publisher connects it:
+        // iceoryx2 has no event for a new subscriber, so connect every 50 ms.
+        let wake = waiter.wait(left.min(Duration::from_millis(50)))?;
+        operator.listeners()?;
         while let Some(s) = statuses.try_recv()? {
             if acknowledges(command, s.phase()) {
                 return Ok(s.phase());

@@ -254,6 +254,8 @@ impl Follow<'_, '_, '_> {
         let Some((operator, keys)) = &mut self.operator else {
             return Ok(false);
         };
+        // Connects late subscribers (they get the latest request).
+        operator.listeners()?;
         while let Ok(key) = keys.try_recv() {
             let command = match key {
                 Key::Mission(c) => c,

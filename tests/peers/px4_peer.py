@@ -14,7 +14,8 @@ autopilot (system 1, component 1):
   a bridge must ignore them.
 
 It records every message from the bridge with its arrival time (s since the peer
-started) and writes a JSON report at the end (with --progress, also the counts of
+started) and writes a JSON report at the end, after --duration or on SIGTERM (with
+--progress, also the counts of
 each message type to REPORT.progress every 0.5 s).
 Prints "ready" once listening.
 
@@ -47,6 +48,7 @@ vehicle above. All times below are s since the peer started, like those of "rece
   --start X,Y (world ENU, m). State and messages are NED/FRD as PX4's: position and
   velocity NED, attitude q NED->FRD (w, x, y, z; rotates FRD vectors into NED), body
   rates FRD.
+  State messages go out at 200 Hz (50 Hz without --dynamics).
   - Armed and in OFFBOARD, the latest SET_ATTITUDE_TARGET acts until the next one:
     body_roll/pitch/yaw_rate (FRD, rad/s) are followed exactly (q' = 1/2 q (x) (0, w)),
     thrust (clamped to 0..1) accelerates it by thrust * g / --hover-thrust along body
@@ -68,6 +70,7 @@ commands and setpoints are recorded but not acted on (so --px4-rules fails safe)
 """
 
 import argparse
+import signal
 import json
 import math
 import os
@@ -401,13 +404,21 @@ def main():
     counts = {}
 
     def write_progress():
-        # Counts only: cheap enough to rewrite twice a second.
+        # Counts (and, with --dynamics, the state now): cheap enough to rewrite
+        # twice a second.
+        progress = {"counts": counts, "t": now()}
+        if sim is not None:
+            progress["state"] = sim.final(bool(base_mode & ARMED), custom_mode)
         tmp = args.report + ".progress.tmp"
         with open(tmp, "w") as f:
-            json.dump({"counts": counts, "t": now()}, f)
+            json.dump(progress, f)
         os.replace(tmp, args.report + ".progress")
 
-    while True:
+    # SIGTERM ends the run as --duration does: the report is written.
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+
+    while not stopping:
         t = now()
         if t >= args.duration:
             break
@@ -442,7 +453,10 @@ def main():
                 mav.attitude_quaternion_send(ms, *sim.q, *sim.rates, [0.0, 0.0, 0.0, 0.0])
                 mav.attitude_send(ms, *q_euler(sim.q), *sim.rates)
                 mav.local_position_ned_send(ms, *sim.position, *sim.velocity)
-            next_state += 0.02
+            # With --dynamics the state stands in for the motion capture too (the
+            # pipeline's simulated mocap samples vehicle/state): 200 Hz, as the
+            # control loop; the fixed state goes out at 50 Hz.
+            next_state += 0.02 if sim is None else 0.005
         if talking and t >= next_timesync:
             ts1 = int(time.monotonic_ns())
             timesync_requests[ts1] = {"ts1": ts1, "answered": False}

@@ -64,7 +64,11 @@ fn options_by_name(name: &str, clock: ClockMode) -> TopicOptions {
     let lossless = TopicOptions::default().with_overflow(Overflow::Block {
         timeout: Duration::from_secs(5),
     });
-    if name == ACTIVE_CORRECTION.name() {
+    if name == OPERATOR.name() {
+        // The latest request reaches a process that subscribes after it was
+        // sent (the vehicle process starts last), as long as its sender is open.
+        lossless.with_buffer_size(256).with_history_size(1)
+    } else if name == ACTIVE_CORRECTION.name() {
         // Latest value with history: a restarted learner resumes from it.
         TopicOptions::latest()
     } else if name == SETPOINT.name() {
@@ -75,7 +79,6 @@ fn options_by_name(name: &str, clock: ClockMode) -> TopicOptions {
         CORRECTION.name(),
         LEARNER_STATUS.name(),
         MISSION_STATUS.name(),
-        OPERATOR.name(),
     ]
     .contains(&name)
     {
