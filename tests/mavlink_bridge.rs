@@ -607,9 +607,10 @@ fn killing_the_controller_in_flight_ends_in_the_vehicle_failsafe_landing() {
     let pid = support::pid_named(&m.prefix, "controller").expect("the controller runs");
     support::signal(pid, Signal::SIGKILL);
     // The launcher names the dead process and stops the run.
-    let (status, _, rest) = m.launch.wait_bounded(Duration::from_secs(60));
-    assert!(!status.success(), "{rest}");
-    assert!(rest.contains("controller"), "{rest}");
+    let (status, _, _) = m.launch.wait_bounded(Duration::from_secs(60));
+    let said = m.lines.rest().join("\n");
+    assert!(!status.success(), "{said}");
+    assert!(said.contains("controller was killed"), "{said}");
     // The vehicle lands by itself: commanded AUTO.LAND (the bridge's safe
     // mode on stale commands) or PX4's own offboard-loss failsafe.
     let auto_land = (6 << 24) | (4 << 16);
