@@ -20,6 +20,15 @@ use support::{Guard, Signal};
 
 const SQRT_HALF: f64 = std::f64::consts::FRAC_1_SQRT_2;
 
+/// The tests that launch the whole real-time pipeline take it in turns: two
+/// at once, with the Python peers, load 2 cores enough to starve the other
+/// (lighter) real-time tests of this file.
+static WHOLE_PIPELINE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_pipeline_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    WHOLE_PIPELINE.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn peers() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers")
 }
@@ -552,6 +561,7 @@ impl MissionFlight {
 
 #[test]
 fn a_mission_against_px4_rules_waits_for_armed_offboard_and_an_abort_lands() {
+    let _turn = one_pipeline_at_a_time();
     let mut m = MissionFlight::start("px4mission");
     // Preflight: the set point holds the vehicle on the ground; the bridge
     // streams it, and nothing arms.
@@ -600,6 +610,7 @@ fn a_mission_against_px4_rules_waits_for_armed_offboard_and_an_abort_lands() {
 
 #[test]
 fn killing_the_controller_in_flight_ends_in_the_vehicle_failsafe_landing() {
+    let _turn = one_pipeline_at_a_time();
     let mut m = MissionFlight::start("px4kill");
     m.lines.wait_for("operator keys", Duration::from_secs(60));
     m.ctl("start");
@@ -727,6 +738,7 @@ fn the_hardware_launch_file_declares_the_hardware_composition() {
 /// composition — `launch/px4-optitrack.toml` — is exercised as it is.
 #[test]
 fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
+    let _turn = one_pipeline_at_a_time();
     require_pymavlink();
     let (prefix, dir) = support::unique("mavlaunch");
     let mav_port = support::free_udp_port();

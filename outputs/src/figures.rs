@@ -14,7 +14,7 @@
 
 use crate::chart::{self, builder, legend, log_range, mesh, text, tick_label, Chart, DrawResult};
 use crate::chart::{LineChart, Series, BLUE, GREY, LEGEND, RED};
-use crate::{Collector, MeasuredPeriod, RunInfo};
+use crate::{Collector, FlightSample, MeasuredPeriod, RunInfo};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use quad_ilc_core::config::ScheduleKind;
@@ -395,7 +395,7 @@ pub fn write_all(
 /// The whole flight: heights of set point and vehicle over the run time, with
 /// a marker at each change of phase.
 fn flight(info: &RunInfo<'_>, c: &Collector) -> LineChart {
-    let height = |pick: fn(&(f64, [f64; 3], [f64; 3])) -> f64| -> Vec<(f64, f64)> {
+    let height = |pick: fn(&FlightSample) -> f64| -> Vec<(f64, f64)> {
         c.flight.iter().map(|f| (f.0, pick(f))).collect()
     };
     let top = c

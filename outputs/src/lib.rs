@@ -156,10 +156,12 @@ pub struct Collector {
     open: BTreeMap<u64, Vec<SetpointSample>>,
     /// True once the learner reported the schedule complete.
     pub finished: bool,
-    /// The whole flight at about 20 Hz: (time s, set point m, vehicle m), for
-    /// the flight figure.
-    pub flight: Vec<(f64, [f64; 3], [f64; 3])>,
+    /// The whole flight at about 20 Hz, for the flight figure.
+    pub flight: Vec<FlightSample>,
 }
+
+/// One sample of [`Collector::flight`]: (time s, set point m, vehicle m).
+pub type FlightSample = (f64, [f64; 3], [f64; 3]);
 
 /// Spacing of the samples kept in [`Collector::flight`], s.
 const FLIGHT_SPACING_S: f64 = 0.05;
