@@ -530,10 +530,7 @@ impl MissionFlight {
 
     /// `quad-ilc ctl REQUEST`, which returns once the mission acknowledged it.
     fn ctl(&self, request: &str) {
-        let out = Command::new(support::bin("quad-ilc"))
-            .args(["ctl", request, "--prefix", &self.prefix, "--wait", "60"])
-            .output()
-            .expect("ctl runs");
+        let out = support::ctl(request, &self.prefix, 60);
         assert!(
             out.status.success(),
             "ctl {request}: {}\nlaunch:\n{}",

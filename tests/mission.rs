@@ -147,14 +147,14 @@ fn lockstep_mission_flies_from_the_ground_back_to_the_ground_without_a_step() {
     assert_clean(&prefix);
 }
 
-/// `quad-ilc ctl REQUEST --prefix P`, bounded.
+/// An operator request that the mission must acknowledge.
 fn ctl(request: &str, prefix: &str) {
-    let mut g = Guard::spawn(
-        std::process::Command::new(support::bin("quad-ilc"))
-            .args(["ctl", request, "--prefix", prefix, "--wait", "30"]),
+    let out = support::ctl(request, prefix, 30);
+    assert!(
+        out.status.success(),
+        "ctl {request}: {}",
+        String::from_utf8_lossy(&out.stderr)
     );
-    let (status, _, stderr) = g.wait_bounded(Duration::from_secs(60));
-    assert!(status.success(), "ctl {request}: {stderr}");
 }
 
 #[test]
@@ -173,7 +173,6 @@ fn real_time_mission_starts_on_command_and_an_abort_ends_in_a_landing() {
         "{early:?}"
     );
     let quiet: Vec<String> = std::iter::from_fn(|| stderr.next_within(Duration::from_secs(2)))
-        .take_while(|_| true)
         .take(20)
         .collect();
     assert!(

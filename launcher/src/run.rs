@@ -275,7 +275,9 @@ impl Follow<'_, '_, '_> {
     fn phases(&mut self) -> anyhow::Result<bool> {
         while let Some(m) = self.mission.try_recv()? {
             self.log.on_status(&m);
-            let reason = quad_ilc_core::mission::TransitionReason::name_of(m.reason);
+            let reason = m
+                .reason()
+                .map_or_else(|| format!("reason code {}", m.reason), |r| r.to_string());
             self.progress.println(&format!(
                 "{:8.2} s  phase {} ({reason})",
                 m.header.time_s,

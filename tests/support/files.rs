@@ -128,3 +128,14 @@ fn walk(dir: &Path, needle: &str, out: &mut Vec<PathBuf>) {
         }
     }
 }
+
+/// `quad-ilc ctl REQUEST --prefix PREFIX --wait WAIT_S`: an operator request to
+/// a running launch, which returns once the mission acknowledged it (bounded
+/// by `--wait`). Returns its output.
+pub fn ctl(request: &str, prefix: &str, wait_s: u32) -> Output {
+    Command::new(bin("quad-ilc"))
+        .args(["ctl", request, "--prefix", prefix, "--wait"])
+        .arg(wait_s.to_string())
+        .output()
+        .expect("quad-ilc ctl starts")
+}

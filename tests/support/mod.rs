@@ -11,7 +11,7 @@ mod lines;
 mod procs;
 
 pub use files::{
-    bin, bin_dir, iceoryx_files, launch_cmd, run_ok, run_with_config, simulate_cmd, unique,
+    bin, bin_dir, ctl, iceoryx_files, launch_cmd, run_ok, run_with_config, simulate_cmd, unique,
     unique_with_config, write_config,
 };
 pub use guard::Guard;

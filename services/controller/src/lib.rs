@@ -14,7 +14,7 @@ use anyhow::Context;
 use quad_ilc_core::config::ClockMode;
 use quad_ilc_core::experiment::{ControllerStage, VehicleReport};
 use quad_ilc_core::maneuver::FigureEight;
-use quad_ilc_core::mission::{OperatorCommand, Phase};
+use quad_ilc_core::mission::{OperatorCommand, Phase, PreflightChecks};
 use quad_ilc_core::msg::{Correction, Header, LearnerStatus, MissionStatus};
 use quad_ilc_kit::{secs, topics, ServiceKit};
 use quad_ilc_transport::{mono_ns, Subscriber, Waiter};
@@ -88,7 +88,7 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     status_waiter.attach(&statuses)?;
     tracing::info!(?clock, "controller running");
     let mut stale_reported = false;
-    let mut preflight_missing: Vec<&str> = Vec::new();
+    let mut preflight: Option<PreflightChecks> = None;
     let mut rejected = 0u64;
     loop {
         let wake = waiter.wait(Duration::from_secs(1))?;
@@ -133,10 +133,12 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
                 );
             }
             let at_boundary = stage.begin_tick(&est);
-            let missing = stage.preflight().missing();
-            if stage.mission().phase() == Phase::Preflight && missing != preflight_missing {
-                tracing::info!(missing = %missing.join(", "), "preflight: waiting for");
-                preflight_missing = missing;
+            // Logged when what preflight waits for changes (not per tick).
+            let checks = stage.preflight();
+            if stage.mission().phase() == Phase::Preflight && preflight != Some(checks) {
+                let missing = checks.missing().join(", ");
+                tracing::info!(%missing, "preflight: waiting for");
+                preflight = Some(checks);
             }
             if let Some(tr) = stage.transition() {
                 let m = stage.mission();

@@ -5,23 +5,6 @@ use super::{AbortReason, OperatorCommand, Outcome, Phase, Transition, Transition
 use crate::msg::{Header, MissionStatus, OperatorRequest};
 
 impl TransitionReason {
-    /// What a [`MissionStatus::reason`] code stands for (abort reasons in general).
-    pub fn name_of(code: u32) -> &'static str {
-        match code {
-            0 => "preflight checks passed",
-            1 => "at the start point",
-            2 => "hover settled",
-            3 => "on the maneuver",
-            4 => "learning finished",
-            5 => "operator land",
-            6 => "stopped",
-            7 => "touchdown",
-            8 => "abort",
-            9 => "hold done",
-            _ => "unknown",
-        }
-    }
-
     /// The code of this reason in [`MissionStatus::reason`].
     pub fn code(&self) -> u32 {
         match self {
@@ -104,6 +87,24 @@ impl MissionStatus {
         Phase::from_code(self.phase).unwrap_or(Phase::Preflight)
     }
 
+    /// Why the phase changed (`None` for an unknown code); an abort carries
+    /// the mission's abort reason.
+    pub fn reason(&self) -> Option<TransitionReason> {
+        Some(match self.reason {
+            0 => TransitionReason::Ready,
+            1 => TransitionReason::AtStart,
+            2 => TransitionReason::Settled,
+            3 => TransitionReason::OnManeuver,
+            4 => TransitionReason::LearningFinished,
+            5 => TransitionReason::OperatorLand,
+            6 => TransitionReason::Stopped,
+            7 => TransitionReason::Touchdown,
+            8 => TransitionReason::Abort(self.abort_reason()?),
+            9 => TransitionReason::HoldDone,
+            _ => return None,
+        })
+    }
+
     /// The abort reason carried, if any.
     pub fn abort_reason(&self) -> Option<AbortReason> {
         AbortReason::decode(self.abort, self.abort_value, self.abort_limit)
@@ -184,11 +185,31 @@ mod tests {
             };
             let m = MissionStatus::of(Header::default(), &t, Some(r), Some(Outcome::Aborted(r)));
             assert_eq!(m.phase(), Phase::Abort);
-            assert_eq!(m.reason, 8);
+            assert_eq!(m.reason(), Some(TransitionReason::Abort(r)));
             assert_eq!(m.abort_reason(), Some(r));
             assert_eq!(m.outcome(), Some(Outcome::Aborted(r)));
         }
         assert_eq!(AbortReason::decode(0, 0.0, 0.0), None);
+        for reason in [
+            TransitionReason::Ready,
+            TransitionReason::AtStart,
+            TransitionReason::Settled,
+            TransitionReason::OnManeuver,
+            TransitionReason::LearningFinished,
+            TransitionReason::OperatorLand,
+            TransitionReason::Stopped,
+            TransitionReason::Touchdown,
+            TransitionReason::HoldDone,
+        ] {
+            let t = Transition {
+                time_s: 0.0,
+                from: Phase::Hover,
+                to: Phase::Entry,
+                reason,
+            };
+            let m = MissionStatus::of(Header::default(), &t, None, None);
+            assert_eq!(m.reason(), Some(reason));
+        }
     }
 
     #[test]
