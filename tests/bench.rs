@@ -79,9 +79,15 @@ fn run_fields(v: &Value) {
         "udp_lost",
         "ipc_samples",
         "ipc_lost",
+        "fifo_priority",
     ] {
         number(v, key);
     }
+    assert!(
+        v["placement"].is_string(),
+        "no placement: {}",
+        v["placement"]
+    );
     hops(v, "hops");
     hops(v, "udp_hops");
     for process in support::SERVICES {
@@ -153,6 +159,40 @@ fn a_short_bench_of_both_strategies_writes_every_figure() {
     assert!(svg.contains("<svg"));
 
     // Nothing of the run is left behind.
+    assert!(
+        support::wait_no_processes(&prefix, Duration::from_secs(5)).is_empty(),
+        "processes of {prefix} still run"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// A 1 kHz real-time run through the whole pipeline loses no sample (issue
+/// 13: a lost wake-up once left the observer asleep until its deadline and
+/// lost two thirds of the samples). Lost means sent and never received, for
+/// ticks the vehicle ran; how many ticks ran is the machine's business and
+/// is not checked.
+#[test]
+fn a_1khz_real_time_run_loses_no_sample() {
+    let (prefix, dir) = support::unique("bench-1k");
+    let out = dir.join("out");
+    let mut bench = Guard::spawn(
+        Command::new(support::bin("quad-ilc"))
+            .args(["bench", "--duration", "3", "--rate", "1000"])
+            .args(["--warmup", "0.5", "--hot-duration", "0.2"])
+            .args(["--placement", "chain"])
+            .args(["--prefix", &prefix])
+            .arg("--out")
+            .arg(&out),
+    );
+    let (status, stdout, stderr) = bench.wait_bounded(Duration::from_secs(240));
+    assert!(status.success(), "bench failed:\n{stderr}\n{stdout}");
+    let text = std::fs::read_to_string(out.join("bench.json")).expect("bench.json");
+    let v: Value = serde_json::from_str(&text).expect("bench.json is JSON");
+    run_fields(&v);
+    assert_eq!(v["placement"], "chain");
+    let expected = v["expected"].as_u64().unwrap();
+    assert!(expected > 100, "only {expected} ticks ran: nothing to judge");
+    assert_eq!(v["lost"], 0, "samples lost in the pipeline: {}", v["hops"]);
     assert!(
         support::wait_no_processes(&prefix, Duration::from_secs(5)).is_empty(),
         "processes of {prefix} still run"

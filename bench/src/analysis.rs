@@ -79,7 +79,8 @@ pub struct ChainResult {
     /// `expected − samples`.
     pub lost: u64,
     /// Ticks the window should have held at the nominal rate but the vehicle
-    /// never ran (a late timer coalesces missed periods).
+    /// never ran: those its pacer counted as missed (the process was busy or
+    /// descheduled for more than a period), and any the window lacks at its ends.
     pub skipped: u64,
     /// Origin → vehicle receive.
     pub end_to_end: Dist,
@@ -125,7 +126,16 @@ pub fn analyse(logs: &ChainLogs, window: (u64, u64), period_ns: u64) -> ChainRes
         ticks(&controller),
         ticks(&vehicle),
     );
-    let expected = hi - lo + 1;
+    // Ticks the vehicle's pacer missed (it never ran them): not expected of
+    // anyone downstream, counted as skipped.
+    let never_ran = logs
+        .vehicle
+        .iter()
+        .filter(|r| r.is_missed_tick() && r.tick >= lo && r.tick <= hi)
+        .map(|r| r.tick)
+        .collect::<BTreeSet<u64>>()
+        .len() as u64;
+    let expected = (hi - lo + 1).saturating_sub(never_ran);
     let missing = |up: &BTreeSet<u64>, down: &BTreeSet<u64>| up.difference(down).count() as u64;
 
     let transport = |from: &'static str, to: &'static str, rows: &[LatencyRecord], lost, e2e| {
@@ -209,7 +219,7 @@ pub fn analyse(logs: &ChainLogs, window: (u64, u64), period_ns: u64) -> ChainRes
         expected,
         samples,
         lost: expected.saturating_sub(samples),
-        skipped: nominal.saturating_sub(expected),
+        skipped: never_ran + nominal.saturating_sub(hi - lo + 1),
         end_to_end,
         hops,
         jitter,
@@ -287,6 +297,22 @@ mod tests {
         // Tick 2 is 20 µs late: intervals 5.02 ms and 4.98 ms around it.
         let j = r.jitter.stats_us();
         assert_eq!((j.count, j.min, j.max), (4, 0.0, 20.0));
+    }
+
+    #[test]
+    fn ticks_the_vehicle_never_ran_are_skipped_not_lost() {
+        // The vehicle's pacer missed tick 2: no state, no mocap sample, no
+        // command for it; its log says so with a row of zero times.
+        let mut l = logs();
+        l.mocap.retain(|r| r.tick != 2);
+        l.observer.retain(|r| r.tick != 2);
+        l.controller.retain(|r| r.tick != 2);
+        l.vehicle.retain(|r| r.tick != 2);
+        l.vehicle.push(rec(2, 0, 0, 0, 0));
+        let r = analyse(&l, (1_000_000, 21_012_000), 5_000_000);
+        // Ticks 0..=4 nominal; 2 never ran; 3 lost before the vehicle.
+        assert_eq!((r.expected, r.samples, r.lost, r.skipped), (4, 3, 1, 1));
+        assert_eq!(r.hops[0].lost, 0, "the missed tick is not a lost state");
     }
 
     #[test]

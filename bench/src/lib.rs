@@ -64,11 +64,26 @@ pub struct Args {
         default_value = "plant-sim,mocap-feed,observer,controller"
     )]
     pub spin_processes: Vec<String>,
-    /// Pin every process to one core, alternating along the chain (vehicle 0,
-    /// mocap-feed 1, observer 0, controller 1, …; the same for the UDP chain).
-    /// The spin ping-pong is always pinned, ping and pong on different cores.
+    /// Same as `--placement spread` (kept for scripts): pin every process to
+    /// one core, alternating along the chain (vehicle 0, mocap-feed 1,
+    /// observer 0, controller 1, learner 0 on 2 cores; the same for the UDP
+    /// chain), so every hop crosses cores.
     #[arg(long)]
     pub pin: bool,
+    /// Where the processes run, the same for the pipeline, the UDP chain and
+    /// the ping-pong. `free`: wherever the scheduler puts them; `spread`:
+    /// alternating cores along the chain (as `--pin`); `chain`: the whole
+    /// critical chain (vehicle, mocap-feed, observer, controller; the UDP
+    /// relays; ping and pong) on core 0 and the learner on core 1, so each hop
+    /// wakes a process on the core its sender is about to leave idle. The
+    /// spin ping-pong is always pinned, ping and pong on different cores.
+    #[arg(long, value_enum, default_value = "free")]
+    pub placement: Placement,
+    /// Run the critical chain (and the UDP relays, and the pong) under
+    /// SCHED_FIFO at this priority (1–99); 0: the normal scheduler. Needs
+    /// CAP_SYS_NICE or an RLIMIT_RTPRIO that allows it.
+    #[arg(long, default_value_t = 0)]
+    pub fifo: u8,
     /// Warm-up before each measured series, s.
     #[arg(long, default_value_t = 1.0)]
     pub warmup: f64,
@@ -82,6 +97,28 @@ pub struct Args {
     /// iceoryx2 prefix of this run (default: unique).
     #[arg(long)]
     pub prefix: Option<String>,
+}
+
+/// Where the bench's processes run (`--placement`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Placement {
+    /// Not pinned: wherever the scheduler puts them.
+    Free,
+    /// Alternating cores along the chain: every hop crosses cores.
+    Spread,
+    /// The critical chain on core 0, the learner on core 1.
+    Chain,
+}
+
+impl Placement {
+    /// `"free"`, `"spread"` or `"chain"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Placement::Free => "free",
+            Placement::Spread => "spread",
+            Placement::Chain => "chain",
+        }
+    }
 }
 
 /// How a process waits for its next input.
@@ -124,8 +161,10 @@ pub struct Plan {
     pub spin_us: u64,
     /// Processes that spin in the spin strategy.
     pub spin_processes: Vec<String>,
-    /// Pin the processes along the chain (`--pin`).
-    pub pin: bool,
+    /// Where the processes run (`--placement`, `--pin`).
+    pub placement: Placement,
+    /// SCHED_FIFO priority of the critical chain (0: normal scheduling).
+    pub fifo: u8,
     /// Cores of the machine.
     pub cores: usize,
 }
@@ -145,13 +184,11 @@ impl Phase<'_> {
         self.plan.out.join(what).join(self.strategy.name())
     }
 
-    /// The core `process` is pinned to with `--pin` (`None`: not pinned).
-    /// Stages alternate along the chain vehicle → mocap-feed → observer →
-    /// controller, so each hop crosses cores; the learner goes last.
+    /// The core `process` is pinned to (`None`: not pinned). `spread`: the
+    /// stages alternate along the chain vehicle → mocap-feed → observer →
+    /// controller, so each hop crosses cores, and the learner goes last;
+    /// `chain`: the chain on core 0, the learner on the last core.
     pub fn core_for(&self, process: &str) -> Option<usize> {
-        if !self.plan.pin {
-            return None;
-        }
         let order = [
             "plant-sim",
             "mocap-feed",
@@ -160,7 +197,20 @@ impl Phase<'_> {
             "learner",
         ];
         let i = order.iter().position(|p| *p == process)?;
-        Some(i % self.plan.cores.max(1))
+        let cores = self.plan.cores.max(1);
+        match self.plan.placement {
+            Placement::Free => None,
+            Placement::Spread => Some(i % cores),
+            Placement::Chain if process == "learner" => Some(cores - 1),
+            Placement::Chain => Some(0),
+        }
+    }
+
+    /// The SCHED_FIFO priority of `process` (`None`: normal scheduling): the
+    /// critical chain's stages only, never the learner.
+    pub fn fifo_for(&self, process: &str) -> Option<u8> {
+        let chain = ["plant-sim", "mocap-feed", "observer", "controller"];
+        (self.plan.fifo > 0 && chain.contains(&process)).then_some(self.plan.fifo)
     }
 
     /// The spin of `process` in this phase, µs (0: event driven).
@@ -285,6 +335,20 @@ fn plan(args: &Args) -> anyhow::Result<Plan> {
             PROCESS_NAMES.join(", ")
         );
     }
+    if args.pin && args.placement != Placement::Free && args.placement != Placement::Spread {
+        bail!(
+            "--pin is --placement spread; it contradicts --placement {}",
+            args.placement.name()
+        );
+    }
+    if args.fifo > 99 {
+        bail!("--fifo must be within 0..=99 (got {})", args.fifo);
+    }
+    let placement = if args.pin {
+        Placement::Spread
+    } else {
+        args.placement
+    };
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let out = std::fs::canonicalize(&out)?;
     let config_path = write_config(args.config.as_deref(), args.rate, &out.join(RESOLVED_FILE))?;
@@ -298,7 +362,8 @@ fn plan(args: &Args) -> anyhow::Result<Plan> {
         config_path,
         spin_us: args.spin_us,
         spin_processes: args.spin_processes.clone(),
-        pin: args.pin,
+        placement,
+        fifo: args.fifo,
         cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
     })
 }
@@ -322,6 +387,18 @@ fn write_config(base: Option<&Path>, rate: f64, path: &Path) -> anyhow::Result<P
 
 fn bench(args: &Args) -> anyhow::Result<()> {
     let plan = plan(args)?;
+    if args.strategy.contains(&Strategy::Spin) {
+        let spare = plan.cores.saturating_sub(1);
+        let spinners = plan.spin_processes.len();
+        if spinners > spare {
+            eprintln!(
+                "warning: the spin strategy spins {spinners} processes ({}) but this machine has {} cores, {spare} to spare beside the rest of the pipeline: spinners will take turns on a core, and each hop can cost up to the whole spin budget ({} µs) instead of saving a wake-up; pass --spin-processes with at most {spare}",
+                plan.spin_processes.join(","),
+                plan.cores,
+                plan.spin_us,
+            );
+        }
+    }
     let mut machine = machine::Machine::detect();
     eprintln!(
         "quad-ilc bench: {} Hz, {} s per series, strategies {}; {} ({} cores, load {:.2}); output in {}",

@@ -11,8 +11,9 @@
 //! monotonic timestamps the samples carry (the clock is shared by the
 //! processes), and the round trip itself.
 
-use crate::procs::{check, cpu_times, cpu_use, pin_child, CpuUse, PinnedThread};
+use crate::procs::{check, cpu_times, cpu_use, fifo_child, pin_child, CpuUse, PinnedThread};
 use crate::stats::Dist;
+use crate::Placement;
 use crate::{HelperArgs, Phase};
 use anyhow::{bail, Context};
 use quad_ilc_core::config::ClockMode;
@@ -154,14 +155,27 @@ pub fn run(phase: &Phase) -> anyhow::Result<PingPongRun> {
     )])?;
     // Spinning peers must not share a core (a spinner holds its core until
     // its spin ends), so the spin ping-pong runs pinned, as iceoryx2's own
-    // benchmarks do: ping on core 0, pong on core 1.
-    let pinned = (plan.pin || spin > 0) && plan.cores >= 2;
-    let _pin = if pinned {
-        pin_child(&mut group, "pong", 1)?;
-        Some(PinnedThread::new(0)?)
+    // benchmarks do: ping on core 0, pong on core 1. Event driven, it is
+    // placed as the pipeline's hops are: cores 0/1 for `spread`, both on
+    // core 0 for `chain`.
+    let cores = if spin > 0 || plan.placement == Placement::Spread {
+        (plan.cores >= 2).then_some((0, 1))
+    } else if plan.placement == Placement::Chain {
+        Some((0, 0))
     } else {
         None
     };
+    let pinned = cores.is_some();
+    let _pin = match cores {
+        Some((ping_core, pong_core)) => {
+            pin_child(&mut group, "pong", pong_core)?;
+            Some(PinnedThread::new(ping_core)?)
+        }
+        None => None,
+    };
+    if plan.fifo > 0 {
+        fifo_child(&mut group, "pong", plan.fifo)?;
+    }
     let reactor = transport.reactor()?;
     let mut waiter = reactor.waiter();
     waiter.set_spin(Duration::from_micros(spin));

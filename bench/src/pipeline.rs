@@ -8,7 +8,7 @@
 //! and stops everything with SIGTERM: each service writes its log as it exits.
 
 use crate::analysis::ChainLogs;
-use crate::procs::{check, cpu_times, cpu_use, pin_child, sleep_watching, CpuUse};
+use crate::procs::{check, cpu_times, cpu_use, fifo_child, pin_child, sleep_watching, CpuUse};
 use crate::Phase;
 use anyhow::{bail, Context};
 use quad_ilc_core::config::ClockMode;
@@ -76,6 +76,9 @@ pub fn run(phase: &Phase) -> anyhow::Result<PipelineRun> {
     for name in PROCESSES {
         if let Some(cpu) = phase.core_for(name) {
             pin_child(&mut group, name, cpu)?;
+        }
+        if let Some(priority) = phase.fifo_for(name) {
+            fifo_child(&mut group, name, priority)?;
         }
     }
     wait_until_flying(&mut group, &prefix)

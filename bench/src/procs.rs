@@ -46,6 +46,17 @@ pub fn pin_child(supervisor: &mut Supervisor, name: &str, cpu: usize) -> anyhow:
     }
 }
 
+/// Runs the child `name` under SCHED_FIFO at `priority` (inherited by the
+/// threads it starts later).
+pub fn fifo_child(supervisor: &mut Supervisor, name: &str, priority: u8) -> anyhow::Result<()> {
+    match supervisor.pid(name) {
+        Some(pid) => {
+            quad_ilc_kit::sched::set_fifo(pid, priority).map_err(|e| anyhow::anyhow!("{name}: {e}"))
+        }
+        None => bail!("cannot set the priority of {name}: it is not running"),
+    }
+}
+
 /// Pins process (or thread) `pid` to core `cpu` (0: the calling thread).
 pub fn pin(pid: u32, cpu: usize) -> anyhow::Result<()> {
     use nix::sched::{sched_setaffinity, CpuSet};

@@ -10,7 +10,8 @@
 //! …every field of a run (below), for the first strategy…,
 //! runs: [ run, … ]   one per strategy, in order
 //!
-//! run = strategy, spin_us, spin_processes, pinned (--pin),
+//! run = strategy, spin_us, spin_processes, pinned (any placement but free),
+//!       placement ("free" | "spread" | "chain"), fifo_priority (0: normal),
 //!       samples, lost, expected, skipped_ticks   commands received / missing / ticks
 //!                                             run in the window / ticks the vehicle never ran
 //!       end_to_end_us, hops [ {name, kind, from, to, in_end_to_end, lost, …stats} ],
@@ -22,7 +23,8 @@
 //!       udp_cpu_time_s, udp_cpu_percent,
 //!       ipc_floor_us (one way, back to back), ipc_floor_rtt_us,
 //!       ipc_paced_us (one way, one ping per period), ipc_paced_rtt_us, ipc_samples, ipc_lost,
-//!       ipc_pinned (ping and pong on cores 0 and 1: always with spin)
+//!       ipc_pinned (ping and pong pinned: cores 0 and 1 with spin or spread,
+//!       both on core 0 with chain)
 //! ```
 
 use crate::analysis::{ChainResult, HopKind};
@@ -63,6 +65,8 @@ struct RunJson {
     spin_us: u64,
     spin_processes: Vec<String>,
     pinned: bool,
+    placement: &'static str,
+    fifo_priority: u8,
     samples: u64,
     lost: u64,
     expected: u64,
@@ -145,7 +149,9 @@ fn run_json(plan: &Plan, r: &StrategyResult) -> RunJson {
         } else {
             Vec::new()
         },
-        pinned: plan.pin,
+        pinned: plan.placement != crate::Placement::Free,
+        placement: plan.placement.name(),
+        fifo_priority: plan.fifo,
         samples: r.pipeline.samples,
         lost: r.pipeline.lost,
         expected: r.pipeline.expected,
@@ -271,10 +277,19 @@ pub fn print_table(plan: &Plan, machine: &Machine, results: &[StrategyResult]) {
         } else {
             String::new()
         };
-        let pinned = match (plan.pin, r.ipc.pinned) {
-            (true, _) => ", processes pinned along the chain",
-            (false, true) => ", ping-pong pinned to cores 0/1",
-            (false, false) => "",
+        let pinned = match (plan.placement, r.ipc.pinned) {
+            (crate::Placement::Spread, _) => {
+                ", placement spread (alternating cores along the chain)".to_owned()
+            }
+            (crate::Placement::Chain, _) => {
+                ", placement chain (critical chain on core 0, learner on the last)".to_owned()
+            }
+            (crate::Placement::Free, true) => ", ping-pong pinned to cores 0/1".to_owned(),
+            (crate::Placement::Free, false) => String::new(),
+        } + &if plan.fifo > 0 {
+            format!(", SCHED_FIFO {}", plan.fifo)
+        } else {
+            String::new()
         };
         println!("strategy {}{spin}{pinned}", r.strategy.name());
         println!(

@@ -12,7 +12,9 @@
 //! both chains alike.
 
 use crate::analysis::ChainLogs;
-use crate::procs::{check, cpu_times, cpu_use, pin_child, sleep_watching, CpuUse, PinnedThread};
+use crate::procs::{
+    check, cpu_times, cpu_use, fifo_child, pin_child, sleep_watching, CpuUse, PinnedThread,
+};
 use crate::{HelperArgs, Phase};
 use anyhow::{bail, Context};
 use quad_ilc_core::msg::{Command, Header, MocapSample, StateEstimate, VehicleState};
@@ -245,6 +247,9 @@ pub fn run(phase: &Phase) -> anyhow::Result<UdpRun> {
         if let Some(cpu) = phase.core_for(role) {
             pin_child(&mut group, &name, cpu)?;
         }
+        if let Some(priority) = phase.fifo_for(role) {
+            fifo_child(&mut group, &name, priority)?;
+        }
         to_port = wait_for_port(&mut group, &port_file)?;
     }
     let mocap_port = to_port;
@@ -252,7 +257,14 @@ pub fn run(phase: &Phase) -> anyhow::Result<UdpRun> {
     let stop = Arc::new(AtomicBool::new(false));
     let period = Duration::from_secs_f64(1.0 / plan.rate_hz);
     let vehicle_core = phase.core_for("plant-sim");
-    let pinned = move || vehicle_core.map(PinnedThread::new).transpose();
+    let vehicle_fifo = phase.fifo_for("plant-sim");
+    // The vehicle's threads are placed (and prioritised) as plant-sim is.
+    let pinned = move || {
+        if let Some(priority) = vehicle_fifo {
+            quad_ilc_kit::sched::set_fifo(0, priority)?;
+        }
+        vehicle_core.map(PinnedThread::new).transpose()
+    };
     let sender = {
         let socket = vehicle.try_clone()?;
         let stop = stop.clone();

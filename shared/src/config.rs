@@ -212,6 +212,75 @@ impl Default for LaunchConfig {
     }
 }
 
+/// The processes a `[scheduling]` entry may name.
+pub const SCHEDULED_PROCESSES: [&str; 7] = [
+    "plant-sim",
+    "mavlink-bridge",
+    "mocap-feed",
+    "observer",
+    "controller",
+    "learner",
+    "recorder",
+];
+
+/// `[scheduling]`: where and how each process runs (both clocks; it matters
+/// in real time). Each service applies its own entries as it starts.
+///
+/// ```toml
+/// [scheduling]
+/// cpus = { plant-sim = [0], mocap-feed = [0], observer = [0], controller = [0], learner = [1], recorder = [1] }
+/// fifo_priority = { controller = 80, observer = 80 }
+/// ```
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SchedulingConfig {
+    /// Cores each process may run on, by process name (indices from 0, as
+    /// `taskset` counts); a process not named runs on any core.
+    pub cpus: std::collections::BTreeMap<String, Vec<usize>>,
+    /// SCHED_FIFO priority (1–99) by process name; a process not named runs
+    /// under the normal time-sharing scheduler. Needs CAP_SYS_NICE or an
+    /// RLIMIT_RTPRIO that allows it.
+    pub fifo_priority: std::collections::BTreeMap<String, u8>,
+    /// Refuse to start when the system refuses an entry (false: warn in one
+    /// line and run without it).
+    pub required: bool,
+}
+
+impl SchedulingConfig {
+    /// Names known processes only, cores below 1024, priorities 1–99.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let names = self.cpus.keys().chain(self.fifo_priority.keys());
+        for name in names {
+            if !SCHEDULED_PROCESSES.contains(&name.as_str()) {
+                return Err(ConfigError::Invalid {
+                    key: format!("scheduling.{name}"),
+                    reason: format!(
+                        "unknown process (known: {})",
+                        SCHEDULED_PROCESSES.join(", ")
+                    ),
+                });
+            }
+        }
+        for (name, cores) in &self.cpus {
+            if cores.is_empty() || cores.iter().any(|&c| c >= 1024) {
+                return Err(ConfigError::Invalid {
+                    key: format!("scheduling.cpus.{name}"),
+                    reason: format!("must list at least one core, each below 1024 (got {cores:?})"),
+                });
+            }
+        }
+        for (name, &priority) in &self.fifo_priority {
+            if !(1..=99).contains(&priority) {
+                return Err(ConfigError::Invalid {
+                    key: format!("scheduling.fifo_priority.{name}"),
+                    reason: format!("must be within 1..=99 (got {priority})"),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The whole configuration of an experiment.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -241,6 +310,8 @@ pub struct Config {
     pub natnet: NatNetConfig,
     /// The flight phases: take-off, hover, entry, exit, landing, abort.
     pub mission: MissionConfig,
+    /// CPU affinity and real-time priority per process.
+    pub scheduling: SchedulingConfig,
 }
 
 impl Config {
@@ -286,6 +357,7 @@ impl Config {
         self.mavlink.validate()?;
         self.natnet.validate()?;
         self.mission.validate()?;
+        self.scheduling.validate()?;
         check_ranges!(self.launch, "launch", {
             max_duration_s: 0.0, 1e7;
             stale_timeout_s: 0.001, 60.0;

@@ -15,7 +15,9 @@ use quad_ilc_core::config::ClockMode;
 use quad_ilc_core::experiment::{ControllerStage, VehicleReport};
 use quad_ilc_core::maneuver::FigureEight;
 use quad_ilc_core::mission::{OperatorCommand, Phase, PreflightChecks};
-use quad_ilc_core::msg::{Correction, Header, LearnerStatus, MissionStatus};
+use quad_ilc_core::msg::{
+    Correction, Header, LearnerStatus, MissionStatus, OperatorRequest, VehicleLink,
+};
 use quad_ilc_kit::{secs, topics, ServiceKit};
 use quad_ilc_transport::{mono_ns, Subscriber, Waiter};
 use std::path::Path;
@@ -86,6 +88,13 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     let status_reactor = kit.transport.reactor()?;
     let mut status_waiter = status_reactor.waiter();
     status_waiter.attach(&statuses)?;
+    let side = SideInputs {
+        corrections: &corrections,
+        statuses: (clock == ClockMode::RealTime).then_some(&statuses),
+        link: link.as_ref(),
+        operator: &operator,
+        heartbeat_timeout_s: cfg.mavlink.heartbeat_timeout_s,
+    };
     tracing::info!(?clock, "controller running");
     let mut stale_reported = false;
     let mut preflight: Option<PreflightChecks> = None;
@@ -99,26 +108,11 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
             tracing::warn!("no state estimate for {} s", cfg.launch.stale_timeout_s);
             stale_reported = true;
         }
-        drain_corrections(&mut stage, &corrections)?;
-        if clock == ClockMode::RealTime {
-            while let Some(s) = statuses.try_recv()? {
-                stage.on_status(&s);
-            }
-        }
-        if let Some(link) = &link {
-            while let Some(l) = link.try_recv()? {
-                stage.vehicle(VehicleReport {
-                    link_healthy: l.heartbeat_age_s >= 0.0
-                        && l.heartbeat_age_s < cfg.mavlink.heartbeat_timeout_s,
-                    armed: l.armed == 1,
-                    offboard: l.offboard == 1,
-                });
-            }
-        }
-        while let Some(r) = operator.try_recv()? {
-            let command = OperatorCommand::of(&r);
-            tracing::info!(?command, "operator request");
-            stage.operator(command);
+        // Lockstep reads the side inputs first, as the in-process reference
+        // does; real time after this wake's estimates, so they cost the
+        // critical path nothing (they take effect one tick later at most).
+        if clock == ClockMode::Lockstep {
+            side.take(&mut stage)?;
         }
         while let Some(est) = estimates.try_recv()? {
             let received = mono_ns();
@@ -152,20 +146,21 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
                     m.outcome(),
                 ))?;
             }
-            if let Some(boundary) = at_boundary {
+            // Lockstep: the boundary goes out, and the learner's verdict on
+            // the period comes back, before this tick's command (as in the
+            // in-process reference). Real time: after the command.
+            if let Some(boundary) = at_boundary.filter(|_| clock == ClockMode::Lockstep) {
                 let mut b = boundary;
                 b.header.publish_mono_ns = mono_ns();
                 periods.send(&b)?;
-                if clock == ClockMode::Lockstep
-                    && !await_verdict(
-                        &mut stage,
-                        &mut status_waiter,
-                        &statuses,
-                        &corrections,
-                        b.ended_period,
-                        kit.lockstep_timeout(),
-                    )?
-                {
+                if !await_verdict(
+                    &mut stage,
+                    &mut status_waiter,
+                    &statuses,
+                    &corrections,
+                    b.ended_period,
+                    kit.lockstep_timeout(),
+                )? {
                     return Ok(());
                 }
             }
@@ -173,14 +168,61 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
             let now = mono_ns();
             cmd.header.publish_mono_ns = now;
             sp.header.publish_mono_ns = now;
-            setpoints.send(&sp)?;
+            // The critical path first: the command wakes the vehicle.
             commands.send(&cmd)?;
+            setpoints.send(&sp)?;
             latency.record(&est.header, received, now);
+            if let Some(boundary) = at_boundary.filter(|_| clock == ClockMode::RealTime) {
+                let mut b = boundary;
+                b.header.publish_mono_ns = mono_ns();
+                periods.send(&b)?;
+            }
             if at_boundary.is_some() {
                 // The correction now in force, for a learner that (re)starts.
                 active.send(&stage.active_correction())?;
             }
         }
+        if clock == ClockMode::RealTime {
+            side.take(&mut stage)?;
+        }
+    }
+}
+
+/// The controller's inputs besides the estimates: corrections, the learner's
+/// statuses (real time), the vehicle's link (hardware) and operator requests.
+struct SideInputs<'a> {
+    corrections: &'a Subscriber<Correction>,
+    /// Read here in real time only (lockstep waits for each verdict).
+    statuses: Option<&'a Subscriber<LearnerStatus>>,
+    link: Option<&'a Subscriber<VehicleLink>>,
+    operator: &'a Subscriber<OperatorRequest>,
+    heartbeat_timeout_s: f64,
+}
+
+impl SideInputs<'_> {
+    fn take(&self, stage: &mut ControllerStage) -> anyhow::Result<()> {
+        drain_corrections(stage, self.corrections)?;
+        if let Some(statuses) = self.statuses {
+            while let Some(s) = statuses.try_recv()? {
+                stage.on_status(&s);
+            }
+        }
+        if let Some(link) = self.link {
+            while let Some(l) = link.try_recv()? {
+                stage.vehicle(VehicleReport {
+                    link_healthy: l.heartbeat_age_s >= 0.0
+                        && l.heartbeat_age_s < self.heartbeat_timeout_s,
+                    armed: l.armed == 1,
+                    offboard: l.offboard == 1,
+                });
+            }
+        }
+        while let Some(r) = self.operator.try_recv()? {
+            let command = OperatorCommand::of(&r);
+            tracing::info!(?command, "operator request");
+            stage.operator(command);
+        }
+        Ok(())
     }
 }
 

@@ -36,6 +36,16 @@ pub struct LatencyRecord {
     pub output_publish_ns: u64,
 }
 
+impl LatencyRecord {
+    /// A row of [`LatencyLog::record_missed`]: a tick that never ran.
+    pub fn is_missed_tick(&self) -> bool {
+        self.origin_ns == 0
+            && self.input_publish_ns == 0
+            && self.receive_ns == 0
+            && self.output_publish_ns == 0
+    }
+}
+
 /// The latency records of one process; inert without a path.
 #[derive(Debug)]
 pub struct LatencyLog {
@@ -86,6 +96,13 @@ impl LatencyLog {
     /// The records kept so far.
     pub fn records(&self) -> &[LatencyRecord] {
         &self.records
+    }
+
+    /// Records that the vehicle never ran tick `tick` (its pacer missed it):
+    /// a row of that tick with every time 0, which
+    /// [`LatencyRecord::is_missed_tick`] recognises.
+    pub fn record_missed(&mut self, tick: u64) {
+        self.record(&Header::new(0, tick, 0.0, 0.0), 0, 0);
     }
 
     /// Writes the file now (through a temporary file, so a reader never sees

@@ -24,6 +24,7 @@ use std::time::{Duration, Instant};
 pub mod corrections;
 pub mod latency;
 pub use latency::LatencyLog;
+pub mod sched;
 
 pub mod topics;
 
@@ -249,6 +250,7 @@ impl ServiceKit {
     pub fn start(name: &'static str, args: &CommonArgs) -> anyhow::Result<Self> {
         exit_with_parent()?;
         let cfg = load_config(args)?;
+        sched::apply(name, &cfg.scheduling)?;
         let mut kit = Self::new(name, cfg, &args.prefix)?;
         kit.connect_timeout = secs(args.connect_timeout_s);
         kit.spin = args.spin();
@@ -297,6 +299,20 @@ impl ServiceKit {
             .subscriber(topic, topic_options(topic, self.clock()))?)
     }
 
+    /// A subscriber on `topic` for a consumer off the critical path: in real
+    /// time a *polled* one (see `Transport::polled_subscriber`): no publish
+    /// wakes this process or costs the publisher a notification, and the
+    /// service reads it at its own cadence ([`SIDE_CADENCE`], or when its
+    /// critical input wakes it). In lockstep an ordinary one, since lockstep
+    /// hand-offs wait on it.
+    pub fn side_subscriber<T: Message>(&self, topic: Topic<T>) -> anyhow::Result<Subscriber<T>> {
+        let opts = topic_options(topic, self.clock());
+        Ok(match self.clock() {
+            ClockMode::Lockstep => self.transport.subscriber(topic, opts)?,
+            ClockMode::RealTime => self.transport.polled_subscriber(topic, opts)?,
+        })
+    }
+
     /// The start-up handshake ([`wait_for_subscribers`]) with the
     /// `--connect-timeout-s` of the command line.
     pub fn wait_for_subscribers(&self, ports: &[(&dyn Connectable, usize)]) -> anyhow::Result<()> {
@@ -321,6 +337,11 @@ impl ServiceKit {
         self.transport.stop_handle()
     }
 }
+
+/// How often a side consumer (learner, recorder) reads its polled
+/// subscribers in real time: often enough that a buffer of 64 samples holds
+/// what a 1 kHz stream brings between two reads, several times over.
+pub const SIDE_CADENCE: Duration = Duration::from_millis(10);
 
 /// Environment variable the launcher sets on every child: its own pid.
 pub const PARENT_PID_ENV: &str = "QUAD_ILC_PARENT_PID";

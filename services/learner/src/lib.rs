@@ -5,11 +5,12 @@
 //! publishes, per period, a status (and, when an iteration completes, a new
 //! correction before it). It runs beside the control loop and never blocks it.
 
+use quad_ilc_core::config::ClockMode;
 use quad_ilc_core::learning::{max_norm, Learner};
 use quad_ilc_core::maneuver::FigureEight;
 use quad_ilc_core::msg::{Event, SetpointSample};
-use quad_ilc_kit::{topics, ServiceKit};
-use quad_ilc_transport::{mono_ns, Subscriber};
+use quad_ilc_kit::{topics, ServiceKit, SIDE_CADENCE};
+use quad_ilc_transport::{mono_ns, Pacer, Subscriber};
 use std::path::Path;
 use std::time::Duration;
 
@@ -38,14 +39,27 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     }
     let corrections = kit.publisher(topics::CORRECTION)?;
     let statuses = kit.publisher(topics::LEARNER_STATUS)?;
-    let setpoints = kit.subscriber(topics::SETPOINT)?;
+    // Side consumer of the control rate's stream: in real time it reads the
+    // set points every SIDE_CADENCE and at each boundary, never woken per tick.
+    let setpoints = kit.side_subscriber(topics::SETPOINT)?;
     let periods = kit.subscriber(topics::PERIOD)?;
     // The controller's correction in force: a restarted learner resumes from it.
     let active = kit.subscriber(topics::ACTIVE_CORRECTION)?;
     kit.wait_for_subscribers(&[(&corrections, 1), (&statuses, 1)])?;
+    let cadence = match kit.clock() {
+        ClockMode::RealTime => Some(Pacer::new(SIDE_CADENCE)?),
+        ClockMode::Lockstep => None,
+    };
     let mut waiter = kit.waiter();
     let mut latency = kit.latency_log();
-    waiter.attach(&setpoints)?;
+    match &cadence {
+        Some(pacer) => {
+            waiter.attach_pacer(pacer)?;
+        }
+        None => {
+            waiter.attach(&setpoints)?;
+        }
+    }
     waiter.attach(&periods)?;
     waiter.attach(&active)?;
     tracing::info!(harmonics = cfg.learning.harmonics, "learner running");

@@ -25,12 +25,17 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
     );
     let out = kit.publisher(topics::ESTIMATE)?;
     let mocap = kit.subscriber(topics::MOCAP)?;
-    let commands = kit.subscriber(topics::COMMAND)?;
+    // The commands are the model input of the next sample: in real time they
+    // are read when a sample wakes the observer, and a command never wakes it
+    // (the vehicle is the one to wake on it).
+    let commands = kit.side_subscriber(topics::COMMAND)?;
     kit.wait_for_subscribers(&[(&out, 1)])?;
     let mut waiter = kit.waiter();
     let mut latency = kit.latency_log();
     let mocap_key = waiter.attach_with_deadline(&mocap, secs(cfg.launch.stale_timeout_s))?;
-    waiter.attach(&commands)?;
+    if clock == ClockMode::Lockstep {
+        waiter.attach(&commands)?;
+    }
     tracing::info!("observer running");
     let mut rejected = 0u64;
     let mut stale = StaleWatch::new("mocap sample", kit);

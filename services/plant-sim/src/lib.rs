@@ -17,7 +17,7 @@ use quad_ilc_core::maneuver::FigureEight;
 use quad_ilc_core::math::Vec3;
 use quad_ilc_core::msg::{self, Command, VehicleState};
 use quad_ilc_kit::{secs, topics, ServiceKit};
-use quad_ilc_transport::mono_ns;
+use quad_ilc_transport::{mono_ns, Pacer};
 use std::time::{Duration, Instant};
 
 /// The vehicle's own failsafe: level out, hold the horizontal position, descend
@@ -75,13 +75,19 @@ pub fn run(kit: &ServiceKit, opts: &Options) -> anyhow::Result<()> {
     let state_pub = kit.publisher(topics::VEHICLE_STATE)?;
     let commands = kit.subscriber(topics::COMMAND)?;
     kit.wait_for_subscribers(&[(&state_pub, 1)])?;
+    // Real time: ticks on an absolute CLOCK_MONOTONIC grid (timerfd), so a
+    // late wake-up never shifts the ticks after it; ticks the process was too
+    // busy to run are counted, not silently stretched.
+    let pacer = match clock {
+        ClockMode::RealTime => Some(Pacer::new(secs(dt))?),
+        ClockMode::Lockstep => None,
+    };
     let mut waiter = kit.waiter();
     let mut latency = kit.latency_log();
     waiter.attach(&commands)?;
-    let interval = match clock {
-        ClockMode::RealTime => Some(waiter.interval(secs(dt))?),
-        ClockMode::Lockstep => None,
-    };
+    let interval = pacer.as_ref().map(|p| waiter.attach_pacer(p)).transpose()?;
+    let (mut missed_counted, mut missed_reported) = (0u64, 0u64);
+    let mut last_warning: Option<Instant> = None;
     tracing::info!(?clock, rate_hz = rate, "plant-sim running");
 
     // None until the first command: a landed vehicle that was never commanded
@@ -90,7 +96,11 @@ pub fn run(kit: &ServiceKit, opts: &Options) -> anyhow::Result<()> {
     let mut in_failsafe = false;
     let mut rejected = 0u64;
     let mut hold = Vec3::zeros();
-    for tick in 0u64.. {
+    let mut tick = 0u64;
+    loop {
+        // Grid points passed since the last tick: more than one when ticks
+        // were missed; the vehicle flies through them on the last command.
+        let mut steps = 1;
         let t = tick_time(tick, rate);
         let mut state = plant.state_sample(tick, t);
         state.failsafe = u32::from(in_failsafe);
@@ -146,6 +156,25 @@ pub fn run(kit: &ServiceKit, opts: &Options) -> anyhow::Result<()> {
                         break;
                     }
                 }
+                if let Some(p) = &pacer {
+                    steps += p.missed() - missed_counted;
+                    missed_counted = p.missed();
+                    for skipped in tick + 1..tick + steps {
+                        latency.record_missed(skipped);
+                    }
+                    // Reported at most once a second.
+                    if missed_counted > missed_reported
+                        && last_warning.is_none_or(|w| w.elapsed() >= Duration::from_secs(1))
+                    {
+                        last_warning = Some(Instant::now());
+                        tracing::warn!(
+                            tick,
+                            missed = p.missed(),
+                            "ticks missed: the process was busy or descheduled for more than a period; the vehicle flew through them"
+                        );
+                        missed_reported = p.missed();
+                    }
+                }
                 if last_command.is_some_and(|t| t.elapsed() > secs(opts.command_timeout_s)) {
                     if !in_failsafe {
                         tracing::warn!(
@@ -160,7 +189,9 @@ pub fn run(kit: &ServiceKit, opts: &Options) -> anyhow::Result<()> {
                 }
             }
         }
-        plant.advance(dt);
+        for _ in 0..steps {
+            plant.advance(dt);
+        }
+        tick += steps;
     }
-    Ok(())
 }

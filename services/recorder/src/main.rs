@@ -19,10 +19,10 @@
 
 use anyhow::Context;
 use quad_ilc_core::config::ClockMode;
-use quad_ilc_kit::{service_args, service_main, topic_options, topics};
+use quad_ilc_kit::{service_args, service_main, topic_options, topics, SIDE_CADENCE};
 use quad_ilc_recorder::order::Assembler;
 use quad_ilc_recorder::{Recorded, Recording, RecordingMeta, RecordingSummary, Stream};
-use quad_ilc_transport::{Message, Subscriber, Topic, Transport, TransportError};
+use quad_ilc_transport::{Message, Pacer, Subscriber, Topic, Transport, TransportError};
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -65,8 +65,13 @@ fn subscribe<T: Message>(
     buffer: usize,
 ) -> anyhow::Result<Subscriber<T>> {
     let base = topic_options(topic, clock);
+    // Real time: polled, read every SIDE_CADENCE (see `run`).
+    let open = |opts| match clock {
+        ClockMode::RealTime => transport.polled_subscriber(topic, opts),
+        ClockMode::Lockstep => transport.subscriber(topic, opts),
+    };
     if buffer > base.buffer_size {
-        match transport.subscriber(topic, base.with_buffer_size(buffer)) {
+        match open(base.with_buffer_size(buffer)) {
             Ok(s) => return Ok(s),
             Err(TransportError::IncompatibleSettings { .. }) => {
                 tracing::info!(
@@ -77,7 +82,7 @@ fn subscribe<T: Message>(
             Err(e) => return Err(e.into()),
         }
     }
-    Ok(transport.subscriber(topic, base)?)
+    Ok(open(base)?)
 }
 
 /// Hands every sample waiting on `subscriber` to the assembler.
@@ -152,14 +157,27 @@ fn run(
     let status = subscribe(transport, topics::LEARNER_STATUS, clock, 0)?;
     let correction = subscribe(transport, topics::CORRECTION, clock, 0)?;
     let reactor = transport.reactor()?;
+    // Real time: a side consumer, read every SIDE_CADENCE (its subscribers are
+    // polled, so no publish wakes it); lockstep: woken by every sample.
+    let cadence = match clock {
+        ClockMode::RealTime => Some(Pacer::new(SIDE_CADENCE)?),
+        ClockMode::Lockstep => None,
+    };
     let mut waiter = reactor.waiter();
-    waiter.attach(&state)?;
-    waiter.attach(&mocap)?;
-    waiter.attach(&estimate)?;
-    waiter.attach(&command)?;
-    waiter.attach(&setpoint)?;
-    waiter.attach(&status)?;
-    waiter.attach(&correction)?;
+    match &cadence {
+        Some(pacer) => {
+            waiter.attach_pacer(pacer)?;
+        }
+        None => {
+            waiter.attach(&state)?;
+            waiter.attach(&mocap)?;
+            waiter.attach(&estimate)?;
+            waiter.attach(&command)?;
+            waiter.attach(&setpoint)?;
+            waiter.attach(&status)?;
+            waiter.attach(&correction)?;
+        }
+    }
     {
         let mut out = std::io::stdout().lock();
         writeln!(out, "ready")?;

@@ -50,6 +50,7 @@
 
 mod cleanup;
 mod error;
+mod pacer;
 mod port;
 mod signal;
 mod topic;
@@ -58,6 +59,7 @@ mod waiter;
 
 pub use cleanup::{alive_nodes, cleanup_stale, CleanupReport};
 pub use error::{Result, TransportError};
+pub use pacer::{minimal_timer_slack, Pacer};
 pub use port::{Message, Publisher, Subscriber};
 pub use signal::shutdown_requested;
 pub use topic::{Overflow, Topic, TopicOptions};

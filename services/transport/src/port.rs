@@ -177,11 +177,15 @@ impl<T: Message> Publisher<T> {
 
 /// Receives samples of type `T` from one topic; its listener wakes a
 /// [`Waiter`](crate::Waiter).
+///
+/// A *polled* subscriber ([`Transport::polled_subscriber`](crate::Transport::polled_subscriber))
+/// has no listener: publishers do not wake it (nor pay a system call for
+/// it), and its owner reads it at its own cadence.
 pub struct Subscriber<T: Message> {
     topic: String,
     service: publish_subscribe::PortFactory<ipc::Service, T, ()>,
     subscriber: subscriber::Subscriber<ipc::Service, T, ()>,
-    listener: Listener<ipc::Service>,
+    listener: Option<Listener<ipc::Service>>,
 }
 
 impl<T: Message> Debug for Subscriber<T> {
@@ -190,6 +194,7 @@ impl<T: Message> Debug for Subscriber<T> {
             .field("topic", &self.topic)
             .field("type", &std::any::type_name::<T>())
             .field("buffer_size", &self.subscriber.buffer_size())
+            .field("polled", &self.listener.is_none())
             .finish()
     }
 }
@@ -199,6 +204,7 @@ pub(crate) fn new_subscriber<T: Message>(
     service: publish_subscribe::PortFactory<ipc::Service, T, ()>,
     event: &event::PortFactory<ipc::Service>,
     opts: &TopicOptions,
+    notified: bool,
 ) -> Result<Subscriber<T>> {
     let port_error = |port, detail: String| TransportError::Port {
         topic: topic.to_owned(),
@@ -211,10 +217,14 @@ pub(crate) fn new_subscriber<T: Message>(
         .history_request(opts.history_size)
         .create()
         .map_err(|e| port_error("subscriber", format!("{e:?}")))?;
-    let listener = event
-        .listener_builder()
-        .create()
-        .map_err(|e| port_error("listener", format!("{e:?}")))?;
+    let listener = notified
+        .then(|| {
+            event
+                .listener_builder()
+                .create()
+                .map_err(|e| port_error("listener", format!("{e:?}")))
+        })
+        .transpose()?;
     Ok(Subscriber {
         topic: topic.to_owned(),
         service,
@@ -255,9 +265,15 @@ impl<T: Message> Subscriber<T> {
     }
 
     /// The listener woken by every `send` on this topic, for attaching to a
-    /// raw iceoryx2 `WaitSet`. Drain it with `try_wait` after each wake-up.
-    pub fn listener(&self) -> &Listener<ipc::Service> {
-        &self.listener
+    /// raw iceoryx2 `WaitSet` (`None` for a polled subscriber). Drain it with
+    /// `try_wait` after each wake-up.
+    pub fn listener(&self) -> Option<&Listener<ipc::Service>> {
+        self.listener.as_ref()
+    }
+
+    /// True for a polled subscriber (no listener; never wakes a waiter).
+    pub fn is_polled(&self) -> bool {
+        self.listener.is_none()
     }
 
     /// The topic name (without prefix).
@@ -275,30 +291,35 @@ impl<T: Message> Subscriber<T> {
 
 /// What a [`Waiter`](crate::Waiter) needs from a subscriber, independent of `T`.
 pub(crate) trait Attachable {
-    fn listener(&self) -> &Listener<ipc::Service>;
+    fn listener(&self) -> Option<&Listener<ipc::Service>>;
     fn has_pending(&self) -> Result<bool>;
-    /// Empties the listener; true if a publisher left or died meanwhile.
-    fn drain(&self) -> Result<bool>;
+    /// Empties the listener: how many event ids it held, and whether a
+    /// publisher left or died meanwhile.
+    fn drain(&self) -> Result<(u64, bool)>;
     fn topic(&self) -> &str;
 }
 
 impl<T: Message> Attachable for Subscriber<T> {
-    fn listener(&self) -> &Listener<ipc::Service> {
-        &self.listener
+    fn listener(&self) -> Option<&Listener<ipc::Service>> {
+        self.listener.as_ref()
     }
 
     fn has_pending(&self) -> Result<bool> {
         Subscriber::has_pending(self)
     }
 
-    fn drain(&self) -> Result<bool> {
+    fn drain(&self) -> Result<(u64, bool)> {
+        let Some(listener) = &self.listener else {
+            return Ok((0, false));
+        };
         let mut publisher_left = false;
-        match self.listener.try_wait(|activation| {
+        match listener.try_wait(|activation| {
             if activation.id == EVENT_PUBLISHER_LEFT || activation.id == EVENT_PUBLISHER_DIED {
                 publisher_left = true;
             }
         }) {
-            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(publisher_left),
+            Ok(events) => Ok((events, publisher_left)),
+            Err(ListenerWaitError::InterruptSignal) => Ok((1, publisher_left)),
             Err(e) => Err(self.receive_error(e)),
         }
     }

@@ -71,6 +71,9 @@ impl Transport {
         // Installs iceoryx2's SIGINT/SIGTERM handlers now rather than at the
         // first wait, so a signal arriving during start-up is not fatal.
         signal::shutdown_requested();
+        // Timed waits (deadlines, timeouts) not deferred by the kernel's
+        // default 50 µs slack.
+        crate::pacer::minimal_timer_slack();
         let cleanup = node.try_cleanup_dead_nodes();
         if cleanup.cleanups > 0 || cleanup.failed_cleanups > 0 {
             tracing::info!(
@@ -126,7 +129,23 @@ impl Transport {
         opts: TopicOptions,
     ) -> Result<Subscriber<T>> {
         let (service, event) = self.open_topic::<T>(topic.name(), &opts)?;
-        port::new_subscriber(topic.name(), service, &event, &opts)
+        port::new_subscriber(topic.name(), service, &event, &opts, true)
+    }
+
+    /// Opens (or creates) `topic` and a *polled* subscriber on it: one
+    /// without a listener, so no publish wakes this process or costs its
+    /// publisher a notification. Read it at your own cadence (e.g. on a
+    /// [`Pacer`](crate::Pacer) tick), with a buffer that holds what arrives
+    /// between two reads; it cannot be attached to a
+    /// [`Waiter`](crate::Waiter). For side consumers (recorder, learner,
+    /// observer's view of the commands) off the critical path.
+    pub fn polled_subscriber<T: Message>(
+        &self,
+        topic: Topic<T>,
+        opts: TopicOptions,
+    ) -> Result<Subscriber<T>> {
+        let (service, event) = self.open_topic::<T>(topic.name(), &opts)?;
+        port::new_subscriber(topic.name(), service, &event, &opts, false)
     }
 
     /// Subscribers of `topic` right now, without creating it: `None` while no

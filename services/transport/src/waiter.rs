@@ -2,6 +2,7 @@
 //! deadlines, fixed-rate intervals and shutdown in one blocking call.
 
 use crate::error::{Result, TransportError};
+use crate::pacer::Pacer;
 use crate::port::{Attachable, Message, Subscriber};
 use crate::signal;
 use iceoryx2::prelude::*;
@@ -58,6 +59,8 @@ impl Reactor {
             stop: &self.stop,
             slots: Vec::new(),
             spin: Duration::ZERO,
+            to_drain: 0,
+            left: 0,
         }
     }
 }
@@ -100,8 +103,8 @@ impl Wake {
         self.missed & key.bit() != 0
     }
 
-    /// The interval `key` elapsed (periods missed while busy are coalesced
-    /// into one report).
+    /// The interval or pacer `key` elapsed (periods missed while busy are
+    /// coalesced into one report; a [`Pacer`] counts them).
     pub fn ticked(&self, key: Key) -> bool {
         self.ticks & key.bit() != 0
     }
@@ -128,22 +131,53 @@ impl Wake {
 }
 
 enum Slot<'r, 'a> {
-    Subscriber(&'a dyn Attachable, WaitSetGuard<'r, 'a, ipc::Service>),
+    Subscriber(
+        &'a dyn Attachable,
+        WaitSetGuard<'r, 'a, ipc::Service>,
+        Option<Deadline>,
+    ),
+    Pacer(&'a Pacer, WaitSetGuard<'r, 'a, ipc::Service>),
     // iceoryx2 hands out interval guards with an invariant 'static attachment.
     Interval(WaitSetGuard<'r, 'static, ipc::Service>),
+}
+
+/// A staleness deadline, kept by the waiter itself (not by iceoryx2's wait
+/// set) so that data found pending needs no pass through the wait set to
+/// count as "not stale".
+#[derive(Debug, Clone, Copy)]
+struct Deadline {
+    period: Duration,
+    /// Last time the subscriber had news (or the deadline was reported).
+    last: Instant,
 }
 
 /// Blocks until data arrives on attached subscribers, a deadline is missed,
 /// an interval elapses, shutdown is requested or a timeout passes.
 ///
 /// Never busy-waits unless a spin is configured with [`Waiter::set_spin`];
-/// wake-ups do not accumulate: the listeners are drained on every wake and a
-/// notification whose data was already read does not produce a `Wake`.
+/// wake-ups do not accumulate, and a notification whose data was already
+/// read does not produce a `Wake`.
+///
+/// A wake-up returns as soon as the wait set reports it: the listeners that
+/// fired are emptied at the *next* wait, before it blocks, so the two or
+/// three system calls that takes are off the path from a sample to the
+/// process's reaction. Emptying them right before blocking is also what keeps
+/// iceoryx2 0.10's event protocol from losing wake-ups: a notifier whose
+/// datagram is read while the listener empties its socket can leave the
+/// listener marked "notified" with an empty socket, after which notifiers
+/// send nothing; a listener that held events is therefore emptied again
+/// before every block until it holds none, and the samples are checked after
+/// each emptying, so such a state never ends in a block.
 pub struct Waiter<'r, 'a> {
     waitset: &'r WaitSet<ipc::Service>,
     stop: &'r AtomicBool,
     slots: Vec<Slot<'r, 'a>>,
     spin: Duration,
+    /// Subscribers whose listeners are emptied before the next block: those
+    /// that fired, and those whose last draining found events.
+    to_drain: u64,
+    /// Publishers seen leaving while draining, reported by the next wake.
+    left: u64,
 }
 
 impl std::fmt::Debug for Waiter<'_, '_> {
@@ -152,7 +186,8 @@ impl std::fmt::Debug for Waiter<'_, '_> {
             .slots
             .iter()
             .map(|slot| match slot {
-                Slot::Subscriber(sub, _) => sub.topic(),
+                Slot::Subscriber(sub, _, _) => sub.topic(),
+                Slot::Pacer(..) => "<pacer>",
                 Slot::Interval(_) => "<interval>",
             })
             .collect();
@@ -166,13 +201,7 @@ impl std::fmt::Debug for Waiter<'_, '_> {
 impl<'r, 'a> Waiter<'r, 'a> {
     /// Wakes when `subscriber` receives data.
     pub fn attach<T: Message>(&mut self, subscriber: &'a Subscriber<T>) -> Result<Key> {
-        let key = self.next_key()?;
-        let guard = self
-            .waitset
-            .attach_notification(Attachable::listener(subscriber))
-            .map_err(|e| attach_error(subscriber.topic(), e))?;
-        self.slots.push(Slot::Subscriber(subscriber, guard));
-        Ok(key)
+        self.attach_subscriber(subscriber, None)
     }
 
     /// Wakes when `subscriber` receives data, and reports
@@ -183,17 +212,54 @@ impl<'r, 'a> Waiter<'r, 'a> {
         subscriber: &'a Subscriber<T>,
         deadline: Duration,
     ) -> Result<Key> {
+        self.attach_subscriber(
+            subscriber,
+            Some(Deadline {
+                period: deadline,
+                last: Instant::now(),
+            }),
+        )
+    }
+
+    fn attach_subscriber<T: Message>(
+        &mut self,
+        subscriber: &'a Subscriber<T>,
+        deadline: Option<Deadline>,
+    ) -> Result<Key> {
+        let key = self.next_key()?;
+        let Some(listener) = Attachable::listener(subscriber) else {
+            return Err(TransportError::Wait {
+                detail: format!(
+                    "'{}' is a polled subscriber: it has no listener to wait on",
+                    subscriber.topic()
+                ),
+            });
+        };
+        let guard = self
+            .waitset
+            .attach_notification(listener)
+            .map_err(|e| attach_error(subscriber.topic(), e))?;
+        self.slots
+            .push(Slot::Subscriber(subscriber, guard, deadline));
+        Ok(key)
+    }
+
+    /// Reports [`Wake::ticked`] on every tick of `pacer` (absolute grid, no
+    /// rounding; missed ticks are counted by the pacer).
+    pub fn attach_pacer(&mut self, pacer: &'a Pacer) -> Result<Key> {
         let key = self.next_key()?;
         let guard = self
             .waitset
-            .attach_deadline(Attachable::listener(subscriber), deadline)
-            .map_err(|e| attach_error(subscriber.topic(), e))?;
-        self.slots.push(Slot::Subscriber(subscriber, guard));
+            .attach_notification(pacer)
+            .map_err(|e| attach_error("<pacer>", e))?;
+        self.slots.push(Slot::Pacer(pacer, guard));
         Ok(key)
     }
 
     /// Reports [`Wake::ticked`] every `period` (fixed rate, no drift: ticks
-    /// are on a grid starting now).
+    /// are on a grid starting now). iceoryx2's interval: each tick may come up
+    /// to a millisecond late (the wait set rounds its timeout up to whole
+    /// milliseconds); pace control loops with [`Waiter::attach_pacer`].
     pub fn interval(&mut self, period: Duration) -> Result<Key> {
         let key = self.next_key()?;
         let guard = self
@@ -261,14 +327,29 @@ impl<'r, 'a> Waiter<'r, 'a> {
                 detail: "nothing attached to wait for".to_owned(),
             });
         }
+        let has_intervals = self.slots.iter().any(|s| matches!(s, Slot::Interval(_)));
         let end = Instant::now().checked_add(timeout);
         loop {
+            // Before anything is read or blocked on: empty what fired (see
+            // the type's documentation for why here, and why repeatedly).
+            let drained = self.drain_listeners()?;
             if signal::latched() || self.stop.load(Ordering::SeqCst) {
                 return Ok(Wake {
                     data: self.pending()?,
                     shutdown: true,
                     ..Wake::default()
                 });
+            }
+            if self.left & mask != 0 {
+                let mut wake = Wake {
+                    data: self.pending()?,
+                    publisher_left: std::mem::take(&mut self.left),
+                    ..Wake::default()
+                };
+                self.to_drain |= wake.data;
+                let active = wake.data | drained;
+                self.update_deadlines(&mut wake, active);
+                return Ok(wake);
             }
             let mut pending = self.pending()? & mask;
             if pending == 0 && !self.spin.is_zero() {
@@ -278,19 +359,36 @@ impl<'r, 'a> Waiter<'r, 'a> {
                     pending = self.pending()? & mask;
                 }
             }
-            let left = remaining(end);
-            // With data already pending, still pass through the wait set (with
-            // a zero timeout) so deadlines are reset and listeners drained.
-            let block = if pending != 0 { Duration::ZERO } else { left };
+            if pending != 0 && !has_intervals {
+                // Data is already there: no pass through the wait set; the
+                // pacers are read off the clock.
+                let mut wake = Wake {
+                    data: self.pending()?,
+                    publisher_left: std::mem::take(&mut self.left),
+                    ..Wake::default()
+                };
+                // Their listeners may hold its notification: empty them next time.
+                self.to_drain |= wake.data;
+                self.poll_pacers(&mut wake)?;
+                let active = wake.data | drained;
+                self.update_deadlines(&mut wake, active);
+                wake.shutdown = signal::shutdown_requested() || self.stop.load(Ordering::SeqCst);
+                return Ok(wake);
+            }
+            let block = if pending != 0 {
+                Duration::ZERO
+            } else {
+                remaining(end).min(self.until_next_deadline())
+            };
 
             let mut wake = Wake::default();
-            let mut drained = 0u64;
+            let mut fired = 0u64;
             let mut failure = None;
             let result = self
                 .waitset
                 .wait_and_process_once_with_timeout(
                     |id| {
-                        dispatch(&self.slots, id, &mut wake, &mut drained, &mut failure);
+                        dispatch(&self.slots, id, &mut wake, &mut fired, &mut failure);
                         CallbackProgression::Continue
                     },
                     block,
@@ -314,13 +412,12 @@ impl<'r, 'a> Waiter<'r, 'a> {
                 | WaitSetRunResult::AllEventsHandled => signal::shutdown_requested(),
             } || self.stop.load(Ordering::SeqCst);
             wake.data = self.pending()?;
-            // Data pending means the source is not stale, whatever the timer says.
-            wake.missed &= !wake.data;
-            // Data found by polling, or a deadline, leaves the listener's
-            // notifications unread when the wait set did not report them this
-            // pass: drain them now, so none is left over to wake a later wait
-            // for data that was read long ago (or to pile up in the socket).
-            self.drain_undrained((wake.data | wake.missed) & !drained, &mut wake)?;
+            wake.publisher_left |= std::mem::take(&mut self.left);
+            // Emptied at the next wait: what fired, and what holds data found
+            // by polling (its notification may still be in the socket).
+            self.to_drain |= fired | wake.data;
+            let active = wake.data | fired | drained;
+            self.update_deadlines(&mut wake, active);
             if shutdown {
                 wake.shutdown = true;
                 return Ok(wake);
@@ -332,20 +429,76 @@ impl<'r, 'a> Waiter<'r, 'a> {
                 wake.timed_out = true;
                 return Ok(wake);
             }
-            // A notification whose data was already read, a foreign signal or
-            // news outside `mask`: wait for the rest of the timeout.
+            // A notification whose data was already read, a foreign signal,
+            // a spurious pacer wake-up or news outside `mask`: wait for the
+            // rest of the timeout (emptying what fired first).
         }
     }
 
-    /// Empties the listeners of the subscriber slots in `mask`.
-    fn drain_undrained(&self, mask: u64, wake: &mut Wake) -> Result<()> {
-        if mask == 0 {
-            return Ok(());
+    /// Empties the listeners in `to_drain`; keeps those that held events for
+    /// one more round. Returns the subscribers whose listener held events.
+    fn drain_listeners(&mut self) -> Result<u64> {
+        let mut held = 0u64;
+        if self.to_drain == 0 {
+            return Ok(0);
         }
         for (i, slot) in self.slots.iter().enumerate() {
-            if let Slot::Subscriber(sub, _) = slot {
-                if mask & (1u64 << i) != 0 && sub.drain()? {
-                    wake.publisher_left |= 1u64 << i;
+            let bit = 1u64 << i;
+            if let Slot::Subscriber(sub, _, _) = slot {
+                if self.to_drain & bit != 0 {
+                    let (events, publisher_left) = sub.drain()?;
+                    if events > 0 {
+                        held |= bit;
+                    }
+                    if publisher_left {
+                        self.left |= bit;
+                    }
+                }
+            }
+        }
+        self.to_drain = held;
+        Ok(held)
+    }
+
+    /// Time until the earliest staleness deadline (`Duration::MAX`: none).
+    fn until_next_deadline(&self) -> Duration {
+        let now = Instant::now();
+        self.slots
+            .iter()
+            .filter_map(|slot| match slot {
+                Slot::Subscriber(_, _, Some(d)) => {
+                    Some((d.last + d.period).saturating_duration_since(now))
+                }
+                _ => None,
+            })
+            .min()
+            .unwrap_or(Duration::MAX)
+    }
+
+    /// Resets the deadlines of the subscribers with news (`active`) and
+    /// reports the ones that passed; reported deadlines restart, so a silent
+    /// source is reported again after every further period.
+    fn update_deadlines(&mut self, wake: &mut Wake, active: u64) {
+        let now = Instant::now();
+        for (i, slot) in self.slots.iter_mut().enumerate() {
+            if let Slot::Subscriber(_, _, Some(d)) = slot {
+                let bit = 1u64 << i;
+                if active & bit != 0 {
+                    d.last = now;
+                } else if now.saturating_duration_since(d.last) >= d.period {
+                    wake.missed |= bit;
+                    d.last = now;
+                }
+            }
+        }
+    }
+
+    /// Reports the pacers whose next grid point has passed.
+    fn poll_pacers(&self, wake: &mut Wake) -> Result<()> {
+        for (i, slot) in self.slots.iter().enumerate() {
+            if let Slot::Pacer(pacer, _) = slot {
+                if pacer.due() && pacer.take()? {
+                    wake.ticks |= 1u64 << i;
                 }
             }
         }
@@ -358,10 +511,10 @@ impl<'r, 'a> Waiter<'r, 'a> {
         self.slots
             .iter()
             .position(|slot| match slot {
-                Slot::Subscriber(sub, _) => {
+                Slot::Subscriber(sub, _, _) => {
                     std::ptr::addr_eq(*sub as *const dyn Attachable, wanted)
                 }
-                Slot::Interval(_) => false,
+                Slot::Pacer(..) | Slot::Interval(_) => false,
             })
             .map(|i| Key(i as u8))
             .ok_or_else(|| TransportError::Wait {
@@ -382,7 +535,7 @@ impl<'r, 'a> Waiter<'r, 'a> {
     fn pending(&self) -> Result<u64> {
         let mut mask = 0;
         for (i, slot) in self.slots.iter().enumerate() {
-            if let Slot::Subscriber(sub, _) = slot {
+            if let Slot::Subscriber(sub, _, _) = slot {
                 if sub.has_pending()? {
                     mask |= 1u64 << i;
                 }
@@ -392,29 +545,32 @@ impl<'r, 'a> Waiter<'r, 'a> {
     }
 }
 
-/// Records what one wait-set attachment id means and drains its listener.
+/// Records what one wait-set attachment id means: marks a subscriber whose
+/// listener fired (emptied at the next wait), consumes a pacer's expirations.
 fn dispatch(
     slots: &[Slot<'_, '_>],
     id: WaitSetAttachmentId<ipc::Service>,
     wake: &mut Wake,
-    drained: &mut u64,
+    fired: &mut u64,
     failure: &mut Option<TransportError>,
 ) {
     for (i, slot) in slots.iter().enumerate() {
         let bit = 1u64 << i;
         match slot {
-            Slot::Subscriber(sub, guard) => {
+            Slot::Subscriber(_, guard, _) => {
                 if id.has_event_from(guard) {
-                    *drained |= bit;
-                    match sub.drain() {
-                        Ok(true) => wake.publisher_left |= bit,
+                    *fired |= bit;
+                }
+            }
+            Slot::Pacer(pacer, guard) => {
+                if id.has_event_from(guard) {
+                    match pacer.take() {
+                        Ok(true) => wake.ticks |= bit,
                         Ok(false) => {}
                         Err(e) => {
                             failure.get_or_insert(e);
                         }
                     }
-                } else if id.has_missed_deadline(guard) {
-                    wake.missed |= bit;
                 }
             }
             Slot::Interval(guard) => {
