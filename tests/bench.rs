@@ -191,7 +191,10 @@ fn a_1khz_real_time_run_loses_no_sample() {
     run_fields(&v);
     assert_eq!(v["placement"], "chain");
     let expected = v["expected"].as_u64().unwrap();
-    assert!(expected > 100, "only {expected} ticks ran: nothing to judge");
+    assert!(
+        expected > 100,
+        "only {expected} ticks ran: nothing to judge"
+    );
     assert_eq!(v["lost"], 0, "samples lost in the pipeline: {}", v["hops"]);
     assert!(
         support::wait_no_processes(&prefix, Duration::from_secs(5)).is_empty(),
