@@ -37,7 +37,7 @@ use quad_ilc_core::math::GRAVITY;
 use quad_ilc_core::mission::{OperatorCommand, Phase as MissionPhase};
 use quad_ilc_core::msg::{Command, VehicleLink};
 use quad_ilc_kit::{service_args, topic_options, topics, CommonArgs};
-use quad_ilc_transport::{mono_ns, Publisher};
+use quad_ilc_transport::{mono_ns, Pacer, Publisher};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -123,6 +123,7 @@ fn main() -> ExitCode {
 fn run_main(common: &CommonArgs, args: &Args) -> anyhow::Result<()> {
     quad_ilc_kit::exit_with_parent()?;
     let mut cfg = quad_ilc_kit::load_config(common)?;
+    quad_ilc_kit::sched::apply("mavlink-bridge", &cfg.scheduling)?;
     if let Some(c) = &args.connection {
         cfg.mavlink.connection = c.clone();
         cfg.mavlink.validate()?;
@@ -223,6 +224,9 @@ fn run(cfg: &Config, common: &CommonArgs, args: &Args) -> anyhow::Result<()> {
         None
     };
     let reactor = transport.reactor()?;
+    // The housekeeping tick (MAVLink socket, heartbeats, setpoint stream) on
+    // an absolute grid, not rounded to whole milliseconds.
+    let tick = Pacer::new(Duration::from_secs_f64(TICK_S))?;
     let mut waiter = reactor.waiter();
     if let Some(c) = &commands {
         waiter.attach(c)?;
@@ -236,7 +240,7 @@ fn run(cfg: &Config, common: &CommonArgs, args: &Args) -> anyhow::Result<()> {
     if let Some(m) = &mission {
         waiter.attach(m)?;
     }
-    waiter.interval(Duration::from_secs_f64(TICK_S))?;
+    waiter.attach_pacer(&tick)?;
 
     let mut source = match args.test_pattern {
         None => Source::Pipeline,

@@ -9,17 +9,15 @@
 //! ```
 //!
 //! `--wake waitset`: the receiver blocks in an iceoryx2 `WaitSet` (epoll) as
-//! the services do; `--wake listener`: in the listener's own blocking wait
-//! (one socket receive, no epoll); `--wake waiter`: in the transport's
-//! `Waiter`.
+//! the services' `Waiter` does; `--wake listener`: in the listener's own
+//! blocking wait (one socket receive, no epoll). Raw iceoryx2 ports with the
+//! default service settings, so the figures are iceoryx2's, not this crate's.
 
 use iceoryx2::prelude::*;
 use quad_ilc_core::msg::{Command, Header};
-use quad_ilc_transport::{mono_ns, Pacer, Reactor, Topic, TopicOptions, Transport};
+use quad_ilc_transport::{mono_ns, Pacer, Reactor};
 use std::io::Write;
 use std::time::Duration;
-
-const TOPIC: Topic<Command> = Topic::new("probe");
 
 fn arg(args: &[String], flag: &str, default: &str) -> String {
     args.iter()
@@ -144,7 +142,6 @@ fn sender(prefix: &str, rate: f64, n: u64) -> Result<(), Box<dyn std::error::Err
         .open_or_create()?;
     let publisher = service.publisher_builder().create()?;
     let notifier = event.notifier_builder().create()?;
-    let _ = TOPIC;
     let pacer = Pacer::new(Duration::from_secs_f64(1.0 / rate))?;
     let reactor = Reactor::new()?;
     let mut waiter = reactor.waiter();
@@ -190,9 +187,6 @@ fn receiver(prefix: &str, wake: &str, n: u64) -> Result<(), Box<dyn std::error::
     let _guard = (wake == "waitset")
         .then(|| waitset.attach_notification(&listener))
         .transpose()?;
-    // The transport's own waiter, on its own topic objects.
-    let transport = Transport::new("receiver", &format!("{prefix}-t"))?;
-    let _ = (&transport, TopicOptions::default());
     let mut out = String::new();
     let mut got = 0;
     let end = std::time::Instant::now() + Duration::from_secs_f64(n as f64 / 10.0 + 10.0);
