@@ -204,31 +204,42 @@ impl Observer {
         }
     }
 
-    fn drain(&mut self) {
-        while let Some(l) = self.links.try_recv().unwrap() {
-            self.seen_links.push(l);
-        }
-        while let Some(s) = self.states.try_recv().unwrap() {
-            self.seen_states.push(s);
-        }
-    }
-
     /// Drains until `g` exits (bounded); returns its exit status and stderr.
+    /// Woken by every sample, so none is left unread when the bridge exits
+    /// (its samples go with it).
     fn follow(&mut self, g: &mut Guard, limit: Duration) -> (std::process::ExitStatus, String) {
         let start = Instant::now();
-        loop {
-            self.drain();
+        let reactor = self._transport.reactor().unwrap();
+        let (links, states) = (&self.links, &self.states);
+        let (mut seen_links, mut seen_states) = (Vec::new(), Vec::new());
+        let mut drain = || {
+            while let Some(l) = links.try_recv().unwrap() {
+                seen_links.push(l);
+            }
+            while let Some(s) = states.try_recv().unwrap() {
+                seen_states.push(s);
+            }
+        };
+        let mut waiter = reactor.waiter();
+        waiter.attach(links).unwrap();
+        waiter.attach(states).unwrap();
+        let result = loop {
+            drain();
             if let Some(status) = g.exited() {
                 let (_, _, stderr) = g.wait_bounded(Duration::from_secs(5));
-                self.drain();
-                return (status, stderr);
+                drain();
+                break (status, stderr);
             }
             assert!(
                 start.elapsed() < limit,
                 "the bridge did not finish within {limit:?}"
             );
-            std::thread::sleep(Duration::from_millis(2));
-        }
+            waiter.wait(Duration::from_millis(5)).unwrap();
+        };
+        drop(drain);
+        self.seen_links.extend(seen_links);
+        self.seen_states.extend(seen_states);
+        result
     }
 }
 

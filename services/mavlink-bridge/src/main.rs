@@ -391,11 +391,12 @@ fn flush(bridge: &mut Bridge, link: &mut Link) {
     }
 }
 
-/// The last status sample; then a short pause, because a sample whose
-/// publisher is gone before the subscriber reads it is lost with its segment.
+/// The last status sample; then a pause, because a sample whose publisher is
+/// gone before the subscriber reads it is lost with its segment (a loaded
+/// machine may take a while to schedule the reader).
 fn final_status(out: &Publisher<VehicleLink>, bridge: &mut Bridge, t: f64) -> anyhow::Result<()> {
     publish_status(out, bridge.link_status(t))?;
-    std::thread::sleep(Duration::from_millis(100));
+    std::thread::sleep(Duration::from_millis(300));
     Ok(())
 }
 
