@@ -236,7 +236,6 @@ impl Observer {
             );
             waiter.wait(Duration::from_millis(5)).unwrap();
         };
-        drop(drain);
         self.seen_links.extend(seen_links);
         self.seen_states.extend(seen_states);
         result
