@@ -343,6 +343,16 @@ impl ServiceKit {
 /// what a 1 kHz stream brings between two reads, several times over.
 pub const SIDE_CADENCE: Duration = Duration::from_millis(10);
 
+/// The pacer on which a side consumer reads its polled subscribers: every
+/// [`SIDE_CADENCE`] in real time; none in lockstep, where its subscribers
+/// wake it.
+pub fn side_pacer(clock: ClockMode) -> anyhow::Result<Option<quad_ilc_transport::Pacer>> {
+    Ok(match clock {
+        ClockMode::RealTime => Some(quad_ilc_transport::Pacer::new(SIDE_CADENCE)?),
+        ClockMode::Lockstep => None,
+    })
+}
+
 /// Environment variable the launcher sets on every child: its own pid.
 pub const PARENT_PID_ENV: &str = "QUAD_ILC_PARENT_PID";
 

@@ -5,12 +5,11 @@
 //! publishes, per period, a status (and, when an iteration completes, a new
 //! correction before it). It runs beside the control loop and never blocks it.
 
-use quad_ilc_core::config::ClockMode;
 use quad_ilc_core::learning::{max_norm, Learner};
 use quad_ilc_core::maneuver::FigureEight;
 use quad_ilc_core::msg::{Event, SetpointSample};
-use quad_ilc_kit::{topics, ServiceKit, SIDE_CADENCE};
-use quad_ilc_transport::{mono_ns, Pacer, Subscriber};
+use quad_ilc_kit::{side_pacer, topics, ServiceKit};
+use quad_ilc_transport::{mono_ns, Subscriber};
 use std::path::Path;
 use std::time::Duration;
 
@@ -46,10 +45,7 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     // The controller's correction in force: a restarted learner resumes from it.
     let active = kit.subscriber(topics::ACTIVE_CORRECTION)?;
     kit.wait_for_subscribers(&[(&corrections, 1), (&statuses, 1)])?;
-    let cadence = match kit.clock() {
-        ClockMode::RealTime => Some(Pacer::new(SIDE_CADENCE)?),
-        ClockMode::Lockstep => None,
-    };
+    let cadence = side_pacer(kit.clock())?;
     let mut waiter = kit.waiter();
     let mut latency = kit.latency_log();
     match &cadence {

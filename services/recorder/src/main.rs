@@ -19,10 +19,10 @@
 
 use anyhow::Context;
 use quad_ilc_core::config::ClockMode;
-use quad_ilc_kit::{service_args, service_main, topic_options, topics, SIDE_CADENCE};
+use quad_ilc_kit::{service_args, service_main, side_pacer, topic_options, topics};
 use quad_ilc_recorder::order::Assembler;
 use quad_ilc_recorder::{Recorded, Recording, RecordingMeta, RecordingSummary, Stream};
-use quad_ilc_transport::{Message, Pacer, Subscriber, Topic, Transport, TransportError};
+use quad_ilc_transport::{Message, Subscriber, Topic, Transport, TransportError};
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -159,10 +159,7 @@ fn run(
     let reactor = transport.reactor()?;
     // Real time: a side consumer, read every SIDE_CADENCE (its subscribers are
     // polled, so no publish wakes it); lockstep: woken by every sample.
-    let cadence = match clock {
-        ClockMode::RealTime => Some(Pacer::new(SIDE_CADENCE)?),
-        ClockMode::Lockstep => None,
-    };
+    let cadence = side_pacer(clock)?;
     let mut waiter = reactor.waiter();
     match &cadence {
         Some(pacer) => {

@@ -130,7 +130,12 @@ fn parent(
     Ok(())
 }
 
-fn sender(prefix: &str, rate: f64, n: u64) -> Result<(), Box<dyn std::error::Error>> {
+type PubSub =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, Command, ()>;
+type Event = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+/// A node and the probe's two services (data and event) on `prefix`.
+fn open(prefix: &str) -> Result<(Node<ipc::Service>, PubSub, Event), Box<dyn std::error::Error>> {
     let node = NodeBuilder::new().create::<ipc::Service>()?;
     let service = node
         .service_builder(&format!("{prefix}/raw").as_str().try_into()?)
@@ -140,6 +145,11 @@ fn sender(prefix: &str, rate: f64, n: u64) -> Result<(), Box<dyn std::error::Err
         .service_builder(&format!("{prefix}/raw.event").as_str().try_into()?)
         .event()
         .open_or_create()?;
+    Ok((node, service, event))
+}
+
+fn sender(prefix: &str, rate: f64, n: u64) -> Result<(), Box<dyn std::error::Error>> {
+    let (_node, service, event) = open(prefix)?;
     let publisher = service.publisher_builder().create()?;
     let notifier = event.notifier_builder().create()?;
     let pacer = Pacer::new(Duration::from_secs_f64(1.0 / rate))?;
@@ -172,15 +182,7 @@ fn sender(prefix: &str, rate: f64, n: u64) -> Result<(), Box<dyn std::error::Err
 }
 
 fn receiver(prefix: &str, wake: &str, n: u64) -> Result<(), Box<dyn std::error::Error>> {
-    let node = NodeBuilder::new().create::<ipc::Service>()?;
-    let service = node
-        .service_builder(&format!("{prefix}/raw").as_str().try_into()?)
-        .publish_subscribe::<Command>()
-        .open_or_create()?;
-    let event = node
-        .service_builder(&format!("{prefix}/raw.event").as_str().try_into()?)
-        .event()
-        .open_or_create()?;
+    let (_node, service, event) = open(prefix)?;
     let subscriber = service.subscriber_builder().create()?;
     let listener = event.listener_builder().create()?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;

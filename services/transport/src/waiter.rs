@@ -351,19 +351,21 @@ impl<'r, 'a> Waiter<'r, 'a> {
                 self.update_deadlines(&mut wake, active);
                 return Ok(wake);
             }
-            let mut pending = self.pending()? & mask;
-            if pending == 0 && !self.spin.is_zero() {
+            // Every subscriber with data, read once: `pending` is its part in `mask`.
+            let mut all = self.pending()?;
+            if all & mask == 0 && !self.spin.is_zero() {
                 let spin_end = Instant::now() + self.spin.min(remaining(end));
-                while pending == 0 && Instant::now() < spin_end {
+                while all & mask == 0 && Instant::now() < spin_end {
                     std::hint::spin_loop();
-                    pending = self.pending()? & mask;
+                    all = self.pending()?;
                 }
             }
+            let pending = all & mask;
             if pending != 0 && !has_intervals {
                 // Data is already there: no pass through the wait set; the
                 // pacers are read off the clock.
                 let mut wake = Wake {
-                    data: self.pending()?,
+                    data: all,
                     publisher_left: std::mem::take(&mut self.left),
                     ..Wake::default()
                 };
