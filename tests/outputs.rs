@@ -1,10 +1,12 @@
 //! Process-level tests of what a run leaves in its output folder (issue 5):
-//! the recording (read back with the `mcap` and `csv` crates, readers this
-//! project did not write), the figures, report.md and the corrections file,
+//! the recording (read back with the `mcap`, `prost-reflect` and `csv` crates,
+//! readers this project did not write: every message is decoded by the schema
+//! the file itself carries), the figures, report.md and the corrections file,
 //! for `simulate` and lockstep `launch`, and `--corrections`.
 //!
 //! Each launch uses its own iceoryx2 prefix and folder and bounds its time.
 
+use prost_reflect::{DescriptorPool, DynamicMessage, SerializeOptions};
 use quad_ilc_test_support as support;
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -77,7 +79,9 @@ fn max(v: &[f64]) -> f64 {
     v.iter().cloned().fold(0.0, f64::max)
 }
 
-/// Reads the MCAP with the `mcap` crate: messages per topic, schema per topic.
+/// Reads the MCAP with the `mcap` crate, and decodes every message with
+/// `prost-reflect` by its channel's schema (a protobuf FileDescriptorSet), into
+/// JSON with the proto field names: messages per topic, schema per topic.
 struct Mcap {
     messages: BTreeMap<String, Vec<Value>>,
     schemas: BTreeMap<String, (String, String, String)>,
@@ -91,6 +95,11 @@ fn read_mcap(path: &Path) -> Mcap {
         schemas: BTreeMap::new(),
         metadata: BTreeMap::new(),
     };
+    let options = SerializeOptions::new()
+        .use_proto_field_name(true)
+        .stringify_64_bit_integers(false)
+        .skip_default_fields(false);
+    let mut descriptors = BTreeMap::new();
     for msg in mcap::MessageStream::new(&bytes).expect("valid mcap") {
         let msg = msg.expect("valid message");
         let ch = &msg.channel;
@@ -102,7 +111,18 @@ fn read_mcap(path: &Path) -> Mcap {
                 ch.message_encoding.clone(),
             )
         });
-        let json: Value = serde_json::from_slice(&msg.data).expect("json message");
+        let desc = descriptors.entry(schema.id).or_insert_with(|| {
+            assert_eq!(schema.encoding, "protobuf", "{}", ch.topic);
+            DescriptorPool::decode(schema.data.as_ref())
+                .expect("the schema is a FileDescriptorSet")
+                .get_message_by_name(&schema.name)
+                .unwrap_or_else(|| panic!("{} is in its own schema", schema.name))
+        });
+        let value = DynamicMessage::decode(desc.clone(), msg.data.as_ref())
+            .unwrap_or_else(|e| panic!("{}: {e}", ch.topic));
+        let json = value
+            .serialize_with_options(serde_json::value::Serializer, &options)
+            .expect("json");
         m.messages.entry(ch.topic.clone()).or_default().push(json);
     }
     let summary = mcap::Summary::read(&bytes)
@@ -136,38 +156,51 @@ fn check_outputs(out: &Path) {
     let iterations = summary(out);
     assert!(!iterations.is_empty());
 
-    // MCAP: Foxglove schemas for the poses, the learner status carries the norms.
+    // MCAP: protobuf, Foxglove schemas for the poses, the learner status carries the norms.
     let m = read_mcap(&out.join("recording.mcap"));
     for (topic, schema) in support::RECORDING_CHANNELS {
         let (name, enc, msg_enc) = &m.schemas[topic];
         assert_eq!(name, schema, "{topic}");
-        if schema.starts_with("foxglove.") {
-            assert_eq!(
-                (enc.as_str(), msg_enc.as_str()),
-                ("jsonschema", "json"),
-                "{topic}"
-            );
-        }
+        assert_eq!(
+            (enc.as_str(), msg_enc.as_str()),
+            ("protobuf", "protobuf"),
+            "{topic}"
+        );
     }
-    let pose = &m.messages["/vehicle/pose"][100];
-    assert_eq!(pose["frame_id"], "world");
-    assert!(pose["pose"]["position"]["x"].is_f64() && pose["pose"]["orientation"]["w"].is_f64());
-    assert!(pose["timestamp"]["sec"].is_u64() && pose["timestamp"]["nsec"].is_u64());
-    let ticks = m.messages["/vehicle/state"].len();
-    for topic in [
-        "/mocap",
-        "/estimate",
-        "/command",
-        "/setpoint",
-        "/vehicle/pose",
-        "/estimate/pose",
-    ] {
+    let states = &m.messages["/vehicle/state"];
+    let ticks = states.len();
+    for topic in ["/mocap", "/estimate", "/command", "/setpoint"] {
         assert_eq!(
             m.messages[topic].len(),
             ticks,
             "{topic}: one message per tick, none lost"
         );
     }
+    // The poses: every 4th tick at the default 50 Hz of 200 Hz, from tick 0,
+    // repeating the samples' (single-precision) values.
+    let poses = &m.messages["/vehicle/pose"];
+    assert_eq!(poses.len(), ticks.div_ceil(4), "/vehicle/pose");
+    assert_eq!(m.messages["/estimate/pose"].len(), poses.len());
+    let pose = &poses[25];
+    assert_eq!(pose["frame_id"], "world");
+    assert_eq!(
+        pose["timestamp"], "1970-01-01T00:00:00.500Z",
+        "tick 100 at 200 Hz"
+    );
+    let state = &states[100];
+    assert_eq!(state["header"]["tick"], 100);
+    // The samples' `float`s against the poses' `double`s, in single precision.
+    let f32_of = |v: &Value| v.as_f64().map(|x| x as f32);
+    for axis in ["x", "y", "z"] {
+        let p = &pose["pose"]["position"][axis];
+        assert_eq!(f32_of(p), f32_of(&state["position"][axis]), "{axis}");
+        let exact = p.as_f64().unwrap();
+        assert_eq!(exact, f64::from(exact as f32), "single-precision value");
+    }
+    assert_eq!(
+        f32_of(&pose["pose"]["orientation"]["w"]),
+        f32_of(&state["attitude"]["w"])
+    );
     let measured: Vec<&Value> = m.messages["/learner/status"]
         .iter()
         .filter(|s| s["measured"] == true)

@@ -1,8 +1,8 @@
 //! The recording read back by a reader this project did not write: the
-//! Python `mcap` library (tests/peers/read_recording.py, installed by
-//! `scripts/test`). Every channel has its schema, every tick its messages,
-//! the poses carry the vehicle's positions, and the learner status carries the
-//! numbers of summary.json, bit for bit.
+//! Python `mcap` library and its protobuf decoder (tests/peers/read_recording.py,
+//! installed by `scripts/test`). Every channel has its schema, every tick its
+//! messages, the poses carry the vehicle's positions, and the learner status
+//! carries the numbers of summary.json, bit for bit.
 
 use quad_ilc_test_support as support;
 use serde_json::Value;
@@ -47,17 +47,26 @@ fn python_mcap_reads_every_channel_and_the_numbers_of_summary_json() {
     assert_eq!(got["statistics"].as_u64(), Some(total));
     let ticks = messages["/vehicle/state"].as_u64().unwrap();
     assert!(ticks > 1000, "{ticks} ticks");
+    for topic in ["/estimate", "/command", "/setpoint"] {
+        assert_eq!(messages[topic].as_u64(), Some(ticks), "{topic}");
+    }
+    // The pose channels at the default 50 Hz: every 4th of the 200 Hz ticks.
+    let poses = ticks.div_ceil(4);
     for topic in [
-        "/estimate",
-        "/command",
-        "/setpoint",
         "/vehicle/pose",
         "/estimate/pose",
         "/setpoint/pose",
         "/nominal/pose",
     ] {
-        assert_eq!(messages[topic].as_u64(), Some(ticks), "{topic}");
+        assert_eq!(messages[topic].as_u64(), Some(poses), "{topic}");
     }
+    let pose_ticks: Vec<u64> = got["pose_ticks"]
+        .as_array()
+        .expect("pose ticks")
+        .iter()
+        .map(|t| t.as_u64().unwrap())
+        .collect();
+    assert_eq!(pose_ticks, (0..ticks).step_by(4).collect::<Vec<u64>>());
     assert_eq!(got["pose_mismatches"], 0);
     assert_eq!(got["first_state"]["tick"], 0);
 

@@ -19,7 +19,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use quad_ilc_core::config::ScheduleKind;
 use quad_ilc_core::maneuver::FigureEight;
-use quad_ilc_recorder::json::tracking_error;
+use quad_ilc_recorder::tracking_error;
 use std::path::{Path, PathBuf};
 
 /// Pixel size of every figure (the SVG has the same size in user units).

@@ -229,9 +229,15 @@ impl Collector {
     }
 }
 
+/// In process (`simulate`) the collector takes the set points as the
+/// recording holds them ([`quad_ilc_recorder::stored`]: single-precision
+/// positions), so its figures and report are the bytes `launch` makes from the
+/// file.
 impl Monitor for Collector {
     fn on_tick(&mut self, t: &TickRecord<'_>) {
-        self.on_setpoint(t.setpoint);
+        if let Recorded::Setpoint(s) = quad_ilc_recorder::stored(&Recorded::Setpoint(*t.setpoint)) {
+            self.on_setpoint(&s);
+        }
     }
     fn on_status(&mut self, s: &LearnerStatus) {
         Collector::on_status(self, s);

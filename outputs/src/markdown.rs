@@ -6,7 +6,7 @@ use quad_ilc_core::dynamics::PlantModel;
 use quad_ilc_core::learning::{IterationRecord, StepSize};
 use quad_ilc_core::maneuver::FigureEight;
 use quad_ilc_core::msg::Correction;
-use quad_ilc_recorder::json::max_norm;
+use quad_ilc_recorder::max_norm;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 

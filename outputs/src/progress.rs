@@ -6,7 +6,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use quad_ilc_core::config::Config;
 use quad_ilc_core::experiment::Monitor;
 use quad_ilc_core::msg::{Event, LearnerStatus};
-use quad_ilc_recorder::json::max_norm;
+use quad_ilc_recorder::max_norm;
 use std::io::IsTerminal;
 
 /// The progress display of one run.

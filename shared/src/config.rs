@@ -212,6 +212,36 @@ impl Default for LaunchConfig {
     }
 }
 
+/// `[recording]`: what `recording.mcap` holds besides the samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordingConfig {
+    /// Rate of the pose channels (`/vehicle/pose`, `/mocap/pose`,
+    /// `/estimate/pose`, `/setpoint/pose`, `/nominal/pose`), Hz: they repeat
+    /// positions of the samples for Foxglove's 3D panel and are written every
+    /// `round(control_rate_hz / pose_rate_hz)`-th tick; at or above the control
+    /// rate, every tick; 0: none. The samples themselves are always recorded
+    /// at their full rate. Typical 20–200 (default 50: smooth in a viewer).
+    pub pose_rate_hz: f64,
+}
+
+impl Default for RecordingConfig {
+    fn default() -> Self {
+        Self { pose_rate_hz: 50.0 }
+    }
+}
+
+impl RecordingConfig {
+    /// Every how many ticks of `control_rate_hz` a pose is written (0: never).
+    pub fn pose_every(&self, control_rate_hz: f64) -> u64 {
+        if self.pose_rate_hz <= 0.0 {
+            0
+        } else {
+            (control_rate_hz / self.pose_rate_hz).round().max(1.0) as u64
+        }
+    }
+}
+
 /// The processes a `[scheduling]` entry may name.
 pub const SCHEDULED_PROCESSES: [&str; 7] = [
     "plant-sim",
@@ -312,6 +342,8 @@ pub struct Config {
     pub mission: MissionConfig,
     /// CPU affinity and real-time priority per process.
     pub scheduling: SchedulingConfig,
+    /// What the recording holds besides the samples.
+    pub recording: RecordingConfig,
 }
 
 impl Config {
@@ -358,6 +390,9 @@ impl Config {
         self.natnet.validate()?;
         self.mission.validate()?;
         self.scheduling.validate()?;
+        check_ranges!(self.recording, "recording", {
+            pose_rate_hz: 0.0, 100_000.0;
+        });
         check_ranges!(self.launch, "launch", {
             max_duration_s: 0.0, 1e7;
             stale_timeout_s: 0.001, 60.0;
@@ -461,6 +496,18 @@ mod tests {
         let ramp = "[experiment]\nschedule = \"ramp\"\nlambda_start = 0.5\nlambda_end = 1.0\ncontrol_rate_hz = 10\n[learning]\nharmonics = 13\n[mocap]\nrate_hz = 10\n";
         assert!(Config::from_toml(ramp, "x").is_err());
         Config::from_toml(&ramp.replace("harmonics = 13", "harmonics = 12"), "x").unwrap();
+    }
+
+    #[test]
+    fn pose_rate_gives_a_tick_stride_and_zero_turns_the_poses_off() {
+        let r = |hz: f64| RecordingConfig { pose_rate_hz: hz }.pose_every(200.0);
+        assert_eq!(r(50.0), 4);
+        assert_eq!(r(200.0), 1);
+        assert_eq!(r(1000.0), 1, "above the control rate: every tick");
+        assert_eq!(r(30.0), 7, "rounded");
+        assert_eq!(r(0.0), 0);
+        let e = Config::from_toml("[recording]\npose_rate_hz = -1\n", "x").unwrap_err();
+        assert!(e.to_string().contains("recording.pose_rate_hz"), "{e}");
     }
 
     #[test]

@@ -9,7 +9,10 @@ checks, as one JSON object on stdout:
 - "measured": the /learner/status messages with `measured` set
   (iteration, coefficient_norms_m, peak_error_m), in file order;
 - "pose_mismatches": /vehicle/pose messages whose position differs from the
-  /vehicle/state message of the same log time (expected 0);
+  /vehicle/state message of the same log time, compared in single precision
+  (expected 0);
+- "pose_ticks": the ticks of the /vehicle/state messages that have a
+  /vehicle/pose at the same log time;
 - "first_state": tick, time_s and position of the first /vehicle/state.
 
 Floats are printed with repr (shortest round trip), so they compare exactly.
@@ -17,52 +20,49 @@ Floats are printed with repr (shortest round trip), so they compare exactly.
 usage: read_recording.py RECORDING.mcap
 """
 import json
+import struct
 import sys
 
 from mcap.decoder import DecoderFactory
 from mcap.reader import make_reader
 
 
-class JsonDecoder(DecoderFactory):
-    """Messages of encoding `json`, as the MCAP spec defines it."""
-
-    def decoder_for(self, message_encoding, schema):
-        if message_encoding != "json":
-            return None
-        return lambda data: json.loads(data)
-
-
 def factories():
-    out = [JsonDecoder()]
-    try:  # protobuf channels, if the recording has them
-        from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoder
-        from google.protobuf.json_format import MessageToDict
+    """Foxglove's protobuf decoder: each message by the FileDescriptorSet its
+    channel's schema carries, as a dict with the proto field names (64-bit
+    integers are strings there, as protobuf's JSON mapping has them)."""
+    from google.protobuf.json_format import MessageToDict
+    from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoder
 
-        class Protobuf(DecoderFactory):
-            def __init__(self):
-                self.inner = ProtobufDecoder()
+    class Protobuf(DecoderFactory):
+        def __init__(self):
+            self.inner = ProtobufDecoder()
 
-            def decoder_for(self, message_encoding, schema):
-                d = self.inner.decoder_for(message_encoding, schema)
-                if d is None:
-                    return None
-                return lambda data: MessageToDict(
-                    d(data),
-                    preserving_proto_field_name=True,
-                    always_print_fields_with_no_presence=True,
-                )
+        def decoder_for(self, message_encoding, schema):
+            d = self.inner.decoder_for(message_encoding, schema)
+            if d is None:
+                return None
+            return lambda data: MessageToDict(
+                d(data),
+                preserving_proto_field_name=True,
+                always_print_fields_with_no_presence=True,
+            )
 
-        out.append(Protobuf())
-    except ImportError:
-        pass
-    return out
+    return [Protobuf()]
+
+
+def f32(values):
+    """Values as single-precision numbers: the samples' positions are protobuf
+    `float`s (which the decoder prints in their shortest form), the poses'
+    `double`s holding the same single-precision values."""
+    return tuple(struct.unpack("<f", struct.pack("<f", v))[0] for v in values)
 
 
 def main():
     if len(sys.argv) != 2:
         sys.exit(__doc__.strip().splitlines()[-1])
     channels, counts, measured = {}, {}, []
-    states, poses = {}, []
+    states, ticks, poses = {}, {}, []
     first_state = None
     with open(sys.argv[1], "rb") as f:
         reader = make_reader(f, decoder_factories=factories())
@@ -77,7 +77,8 @@ def main():
             counts[topic] = counts.get(topic, 0) + 1
             if topic == "/vehicle/state":
                 p = value["position"]
-                states[message.log_time] = (p["x"], p["y"], p["z"])
+                states[message.log_time] = f32((p["x"], p["y"], p["z"]))
+                ticks[message.log_time] = int(value["header"]["tick"])
                 if first_state is None:
                     h = value["header"]
                     first_state = {
@@ -87,7 +88,7 @@ def main():
                     }
             elif topic == "/vehicle/pose":
                 p = value["pose"]["position"]
-                poses.append((message.log_time, (p["x"], p["y"], p["z"])))
+                poses.append((message.log_time, f32((p["x"], p["y"], p["z"]))))
             elif topic == "/learner/status" and value["measured"]:
                 measured.append(
                     {
@@ -97,6 +98,7 @@ def main():
                     }
                 )
     mismatches = sum(1 for t, p in poses if states.get(t) != p)
+    pose_ticks = sorted(ticks[t] for t, _ in poses if t in ticks)
     json.dump(
         {
             "channels": channels,
@@ -104,6 +106,7 @@ def main():
             "statistics": summary.statistics.message_count,
             "measured": measured,
             "pose_mismatches": mismatches,
+            "pose_ticks": pose_ticks,
             "first_state": first_state,
         },
         sys.stdout,

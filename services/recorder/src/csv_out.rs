@@ -6,8 +6,8 @@
 //! form that reads back to the same `f64`; a non-finite number is an empty
 //! field. Monotonic-clock columns appear only in real-time recordings.
 
-use crate::json::{max_norm, tracking_error};
 use crate::RecordError;
+use crate::{max_norm, tracking_error};
 use quad_ilc_core::msg::Event;
 use quad_ilc_core::msg::{
     Command, Correction, Header, LearnerStatus, MocapSample, SetpointSample, StateEstimate,

@@ -5,8 +5,9 @@
 //! vehicle state, mocap, estimate, command and set point of k — the order in
 //! which [`quad_ilc_core::experiment::run_in_process`] produces them) and writes
 //!
-//! - `recording.mcap`: JSON messages with JSON Schemas, Foxglove's for the
-//!   poses ([`mcap_out`]);
+//! - `recording.mcap`: protobuf messages with their schemas, the project's
+//!   own for the samples and Foxglove's for the poses ([`proto`],
+//!   [`mcap_out`]);
 //! - `csv/*.csv` (only if asked for): one file per stream, a header row with
 //!   units ([`csv_out`]).
 //!
@@ -18,11 +19,13 @@
 #![warn(missing_docs)]
 
 pub mod csv_out;
-pub mod json;
 pub mod mcap_out;
 pub mod order;
+pub mod proto;
 pub mod replay;
-pub mod schema;
+
+pub use proto::{stored, tracking_error};
+pub use quad_ilc_core::learning::max_norm;
 
 use quad_ilc_core::config::Config;
 use quad_ilc_core::experiment::{Monitor, TickRecord};
@@ -54,9 +57,9 @@ pub enum RecordError {
     /// The MCAP library failed.
     #[error("mcap: {0}")]
     Mcap(#[from] mcap::McapError),
-    /// A message could not be encoded or decoded.
-    #[error("json: {0}")]
-    Json(#[from] serde_json::Error),
+    /// A message could not be decoded.
+    #[error("protobuf: {0}")]
+    Decode(#[from] prost::DecodeError),
     /// A recording does not have the expected content.
     #[error("{0}")]
     Format(String),
@@ -193,6 +196,8 @@ pub struct RecordingMeta {
     pub config_toml: String,
     /// One period of the nominal trajectory p*, m.
     pub nominal_path: Vec<[f64; 3]>,
+    /// The pose channels get a message every this many ticks (0: none).
+    pub pose_every: u64,
 }
 
 impl RecordingMeta {
@@ -215,6 +220,7 @@ impl RecordingMeta {
             config_toml: toml::to_string(cfg)
                 .map_err(|e| RecordError::Format(format!("config: {e}")))?,
             nominal_path,
+            pose_every: cfg.recording.pose_every(cfg.experiment.control_rate_hz),
         })
     }
 }
@@ -272,6 +278,7 @@ impl Recording {
         let mcap = mcap_out::McapOut::create(
             &dir.join(MCAP_FILE),
             meta.control_rate_hz,
+            meta.pose_every,
             &metadata,
             &meta.nominal_path,
         )?;

@@ -1,4 +1,5 @@
-//! The MCAP file of a recording: JSON messages with JSON Schemas, zstd chunks.
+//! The MCAP file of a recording: protobuf messages with their schemas
+//! ([`crate::proto`]), zstd chunks.
 //!
 //! Channels (topic → schema):
 //!
@@ -10,21 +11,20 @@
 //! | `/setpoint/pose` | `foxglove.PoseInFrame` | set point p̂ = p* + p̄ |
 //! | `/nominal/pose` | `foxglove.PoseInFrame` | nominal trajectory p* |
 //! | `/maneuver/nominal_path` | `foxglove.PosesInFrame` | one period of p*, once at t = 0 |
-//! | `/vehicle/state` … `/correction` | `quad_ilc.*` | every sample in full ([`crate::json`]) |
+//! | `/vehicle/state` … `/correction` | `quad_ilc.*` | every sample, at its full rate |
 //!
-//! All poses are in frame `world` (z up, m). Log and publish times are the
-//! experiment time of the control tick a message belongs to, so a lockstep
-//! recording is the same file, byte for byte, as the in-process one.
+//! The samples are all there, every tick; the pose channels, which repeat
+//! positions of the samples for Foxglove's 3D panel, are written every
+//! `pose_every`-th tick (`[recording] pose_rate_hz`). All poses are in frame
+//! `world` (z up, m). Log and publish times are the experiment time of the
+//! control tick a message belongs to, so a lockstep recording is the same
+//! file, byte for byte, as the in-process one.
 
-use crate::json::{
-    ns_of, CommandJson, CorrectionJson, EstimateJson, MocapJson, Pose, PoseInFrame, PosesInFrame,
-    SetpointJson, StatusJson, Time, VehicleStateJson,
-};
-use crate::schema;
+use crate::proto::{self, DESCRIPTORS, POSES_IN_FRAME, POSE_IN_FRAME, SAMPLE_SCHEMAS};
 use crate::{RecordError, Recorded};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
-use serde::Serialize;
+use prost::Message;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -70,6 +70,7 @@ pub struct McapOut {
     samples: Vec<Channel>,
     poses: Vec<Channel>,
     control_rate_hz: f64,
+    pose_every: u64,
     buf: Vec<u8>,
 }
 
@@ -81,57 +82,54 @@ impl std::fmt::Debug for McapOut {
 
 impl McapOut {
     /// Creates `path` with every channel, the `metadata` records, and the
-    /// nominal path (positions of one period of p*, m).
+    /// nominal path (positions of one period of p*, m). The pose channels get
+    /// a message every `pose_every`-th tick (0: none).
     pub fn create(
         path: &Path,
         control_rate_hz: f64,
+        pose_every: u64,
         metadata: &[(String, BTreeMap<String, String>)],
         nominal_path: &[[f64; 3]],
     ) -> Result<Self, RecordError> {
         let file = File::create(path).map_err(|e| RecordError::io(path, e))?;
         // One compression thread: the same bytes on every machine, and the
-        // control loop keeps the other core. Level 1: JSON compresses ~4× at
-        // the fastest level already.
+        // control loop keeps the other core. Level 3 (zstd's default) and
+        // 4 MiB chunks: higher levels gain < 3 % on these samples at several
+        // times the time.
         let mut writer = WriteOptions::new()
             .compression(Some(Compression::Zstd))
-            .compression_level(1)
+            .compression_level(3)
             .compression_threads(0)
+            .chunk_size(Some(4 << 20))
             .profile("")
             .create(BufWriter::with_capacity(1 << 20, file))?;
-        let mut schema_id = |name: &str, value: serde_json::Value| -> Result<u16, RecordError> {
-            Ok(writer.add_schema(name, "jsonschema", &serde_json::to_vec(&value)?)?)
+        let mut schema_id = |name: &str| -> Result<u16, RecordError> {
+            Ok(writer.add_schema(name, "protobuf", DESCRIPTORS)?)
         };
-        let sample_schemas = [
-            ("quad_ilc.VehicleState", schema::vehicle_state()),
-            ("quad_ilc.MocapSample", schema::mocap()),
-            ("quad_ilc.StateEstimate", schema::estimate()),
-            ("quad_ilc.Command", schema::command()),
-            ("quad_ilc.SetpointSample", schema::setpoint()),
-            ("quad_ilc.LearnerStatus", schema::learner_status()),
-            ("quad_ilc.Correction", schema::correction()),
-        ];
         let mut sample_ids = Vec::new();
-        for (name, value) in sample_schemas {
-            sample_ids.push(schema_id(name, value)?);
+        for name in SAMPLE_SCHEMAS {
+            sample_ids.push(schema_id(name)?);
         }
-        let pose_id = schema_id(schema::POSE_IN_FRAME, schema::pose_in_frame())?;
-        let path_id = schema_id(schema::POSES_IN_FRAME, schema::poses_in_frame())?;
+        let pose_id = schema_id(POSE_IN_FRAME)?;
+        let path_id = schema_id(POSES_IN_FRAME)?;
         let none = BTreeMap::new();
         let mut samples = Vec::new();
         for (topic, id) in SAMPLE_TOPICS.iter().zip(sample_ids) {
             samples.push(Channel {
-                id: writer.add_channel(id, topic, "json", &none)?,
+                id: writer.add_channel(id, topic, "protobuf", &none)?,
                 sequence: 0,
             });
         }
         let mut poses = Vec::new();
-        for topic in POSE_TOPICS {
-            poses.push(Channel {
-                id: writer.add_channel(pose_id, topic, "json", &none)?,
-                sequence: 0,
-            });
+        if pose_every > 0 {
+            for topic in POSE_TOPICS {
+                poses.push(Channel {
+                    id: writer.add_channel(pose_id, topic, "protobuf", &none)?,
+                    sequence: 0,
+                });
+            }
         }
-        let path_channel = writer.add_channel(path_id, NOMINAL_PATH_TOPIC, "json", &none)?;
+        let path_channel = writer.add_channel(path_id, NOMINAL_PATH_TOPIC, "protobuf", &none)?;
         for (name, map) in metadata {
             writer.write_metadata(&Metadata {
                 name: name.clone(),
@@ -144,18 +142,19 @@ impl McapOut {
             samples,
             poses,
             control_rate_hz,
+            pose_every,
             buf: Vec::with_capacity(1024),
         };
-        let nominal = PosesInFrame {
-            timestamp: Time::from_ns(0),
-            frame_id: FRAME,
+        let nominal = proto::foxglove::PosesInFrame {
+            timestamp: Some(proto::timestamp(0)),
+            frame_id: FRAME.to_string(),
             poses: nominal_path
                 .iter()
-                .map(|p| Pose::new(*p, IDENTITY))
+                .map(|p| proto::pose(*p, IDENTITY))
                 .collect(),
         };
         out.buf.clear();
-        serde_json::to_writer(&mut out.buf, &nominal)?;
+        nominal.encode(&mut out.buf).expect("a Vec grows");
         out.writer.write_to_known_channel(
             &MessageHeader {
                 channel_id: path_channel,
@@ -172,16 +171,8 @@ impl McapOut {
         ns_of(tick as f64 / self.control_rate_hz)
     }
 
-    fn put<T: Serialize>(
-        &mut self,
-        pose: bool,
-        index: usize,
-        tick: u64,
-        time_s: f64,
-        value: &T,
-    ) -> Result<(), RecordError> {
-        self.buf.clear();
-        serde_json::to_writer(&mut self.buf, value)?;
+    /// Writes `self.buf` on a sample channel (`pose` false) or a pose channel.
+    fn put(&mut self, pose: bool, index: usize, tick: u64, time_s: f64) -> Result<(), RecordError> {
         let log_time = self.log_time(tick);
         let channel = if pose {
             &mut self.poses[index]
@@ -207,26 +198,21 @@ impl McapOut {
         position: [f64; 3],
         attitude: [f64; 4],
     ) -> Result<(), RecordError> {
-        let value = PoseInFrame {
-            timestamp: Time::from_ns(ns_of(time_s)),
-            frame_id: FRAME,
-            pose: Pose::new(position, attitude),
-        };
-        self.put(true, index, tick, time_s, &value)
+        let value = proto::pose_in_frame(ns_of(time_s), FRAME, position, attitude);
+        self.buf.clear();
+        value.encode(&mut self.buf).expect("a Vec grows");
+        self.put(true, index, tick, time_s)
     }
 
-    /// Writes one sample (and its pose messages).
+    /// Writes one sample (and, on the pose ticks, its pose messages).
     pub fn write(&mut self, r: &Recorded) -> Result<(), RecordError> {
         let h = *r.header();
         let (index, tick, t) = (r.stream() as usize, h.tick, h.time_s);
-        match r {
-            Recorded::State(s) => self.put(false, index, tick, t, &VehicleStateJson::from(s))?,
-            Recorded::Mocap(s) => self.put(false, index, tick, t, &MocapJson::from(s))?,
-            Recorded::Estimate(s) => self.put(false, index, tick, t, &EstimateJson::from(s))?,
-            Recorded::Command(c) => self.put(false, index, tick, t, &CommandJson::from(c))?,
-            Recorded::Setpoint(s) => self.put(false, index, tick, t, &SetpointJson::from(s))?,
-            Recorded::Status(s) => self.put(false, index, tick, t, &StatusJson::from(s))?,
-            Recorded::Correction(c) => self.put(false, index, tick, t, &CorrectionJson::from(c))?,
+        self.buf.clear();
+        proto::encode(r, &mut self.buf);
+        self.put(false, index, tick, t)?;
+        if self.pose_every == 0 || tick % self.pose_every != 0 {
+            return Ok(());
         }
         match r {
             Recorded::State(s) => self.pose(0, tick, t, s.position, s.attitude),
@@ -253,5 +239,14 @@ impl McapOut {
         }
         self.writer.finish()?;
         Ok(())
+    }
+}
+
+/// Nanoseconds of an experiment time in seconds (0 for negative or non-finite).
+pub fn ns_of(time_s: f64) -> u64 {
+    if time_s.is_finite() && time_s > 0.0 {
+        (time_s * 1e9).round() as u64
+    } else {
+        0
     }
 }

@@ -1,9 +1,5 @@
 //! Reads a recording back: the samples of `recording.mcap`, in file order.
 
-use crate::json::{
-    CommandJson, CorrectionJson, EstimateJson, MocapJson, SetpointJson, StatusJson,
-    VehicleStateJson,
-};
 use crate::{RecordError, Recorded, Stream};
 use std::path::Path;
 
@@ -27,28 +23,7 @@ pub fn replay(
         if !streams.contains(&stream) {
             continue;
         }
-        let data: &[u8] = &message.data;
-        let r = match stream {
-            Stream::VehicleState => {
-                Recorded::State((&serde_json::from_slice::<VehicleStateJson>(data)?).into())
-            }
-            Stream::Mocap => Recorded::Mocap((&serde_json::from_slice::<MocapJson>(data)?).into()),
-            Stream::Estimate => {
-                Recorded::Estimate((&serde_json::from_slice::<EstimateJson>(data)?).into())
-            }
-            Stream::Command => {
-                Recorded::Command((&serde_json::from_slice::<CommandJson>(data)?).into())
-            }
-            Stream::Setpoint => {
-                Recorded::Setpoint((&serde_json::from_slice::<SetpointJson>(data)?).into())
-            }
-            Stream::Status => {
-                Recorded::Status((&serde_json::from_slice::<StatusJson>(data)?).into())
-            }
-            Stream::Correction => {
-                Recorded::Correction((&serde_json::from_slice::<CorrectionJson>(data)?).into())
-            }
-        };
+        let r = crate::proto::decode(stream, &message.data)?;
         sink(r);
         n += 1;
     }
