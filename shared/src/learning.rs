@@ -9,10 +9,13 @@
 //!   each update, then measure (optionally averaging several periods), then update.
 //!   It consumes the controller's [`SetpointSample`]s and, at each
 //!   [`PeriodBoundary`], returns a verdict: a [`LearnerStatus`] and possibly a new
-//!   [`Correction`] applying from the next period.
+//!   [`Correction`] applying from the next period. With `model = "identified"`
+//!   (19) and (29) invert the model [`crate::identification::Identifier`]
+//!   learns from the flights instead of G.
 
 use crate::dynamics::AxisDynamics;
 use crate::fourier::{decompose, Spectrum};
+use crate::identification::{IdentificationConfig, Identifier};
 use crate::maneuver::FigureEight;
 use crate::math::{Complex, Vec3};
 use crate::msg::Event;
@@ -155,6 +158,23 @@ pub struct LearningConfig {
     pub saturation_dominated_share: f64,
     /// What the learner does about saturation; `"none"` (the paper's law) by default.
     pub saturation_rule: SaturationRule,
+    /// The model (19) and (29) invert: `"nominal"`, the paper's G of (18) with
+    /// the step size `step_size` (the default), or `"identified"`, the closed
+    /// loop identified from the flights with a step size per harmonic
+    /// ([`crate::identification`]; `step_size` is then not used).
+    pub model: LearningModel,
+    /// The estimator of `model = "identified"`.
+    pub identification: IdentificationConfig,
+}
+
+/// The closed-loop model the learner inverts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LearningModel {
+    /// G of (18) with the controller's τ and ζ: the paper's algorithm.
+    Nominal,
+    /// Ĝ identified per axis and harmonic from the flights.
+    Identified,
 }
 
 /// What the learner does when the command saturated during a measurement.
@@ -183,6 +203,8 @@ impl Default for LearningConfig {
             saturation_hold_s: 0.3,
             saturation_dominated_share: 0.5,
             saturation_rule: SaturationRule::None,
+            model: LearningModel::Nominal,
+            identification: IdentificationConfig::default(),
         }
     }
 }
@@ -213,6 +235,7 @@ impl LearningConfig {
             saturation_hold_s: 0.0, 10.0;
             saturation_dominated_share: 0.0, 1.0;
         });
+        self.identification.validate()?;
         Ok(())
     }
 }
@@ -500,6 +523,11 @@ pub struct Learner {
     saturation: SaturationTally,
     clipped_total: u32,
     rolled_back_total: u32,
+    /// `model = "identified"`: the estimator.
+    identifier: Option<Identifier>,
+    /// The last measurement at the current λ: its error and the correction
+    /// flown (the identifier's evidence is the change to the next).
+    last_measured: Option<(Spectrum, Spectrum, f64)>,
 }
 
 impl Learner {
@@ -519,6 +547,8 @@ impl Learner {
         control_rate_hz: f64,
     ) -> Self {
         let n = cfg.harmonics;
+        let cfg_model = cfg.model;
+        let identification = cfg.identification.clone();
         Self {
             cfg,
             schedule,
@@ -546,6 +576,22 @@ impl Learner {
             saturation: SaturationTally::default(),
             clipped_total: 0,
             rolled_back_total: 0,
+            identifier: (cfg_model == LearningModel::Identified)
+                .then(|| Identifier::new(identification, axes)),
+            last_measured: None,
+        }
+    }
+
+    /// The identification state (`model = "identified"`).
+    pub fn identifier(&self) -> Option<&Identifier> {
+        self.identifier.as_ref()
+    }
+
+    /// (29) with the learner's model.
+    fn transfer(&self, c: &Spectrum, lambda1: f64, lambda2: f64) -> Spectrum {
+        match &self.identifier {
+            Some(id) => id.transfer_speed(c, lambda1, lambda2, self.nominal_period),
+            None => transfer_speed(c, lambda1, lambda2, self.nominal_period, &self.axes),
         }
     }
 
@@ -720,6 +766,17 @@ impl Learner {
         self.sum_sq = 0.0;
         self.count = 0;
         self.missing = 0;
+        if let Some(id) = &mut self.identifier {
+            // The evidence: what the last change of the set point did to the error.
+            if let Some((e0, p0, l0)) = &self.last_measured {
+                if *l0 == lambda {
+                    let dp = difference(&self.correction, p0);
+                    let de = difference(&error, e0);
+                    id.observe(omega0, &dp, &de);
+                }
+            }
+            self.last_measured = Some((error.clone(), self.correction.clone(), lambda));
+        }
 
         let level = self.schedule.levels[self.level];
         let last_level = self.level + 1 == self.schedule.levels.len();
@@ -760,33 +817,30 @@ impl Learner {
             status.z_update_held = 1;
         }
         let before = self.correction.clone();
-        update(&mut self.correction, &error, gamma, omega0, &self.axes);
+        match &self.identifier {
+            Some(id) => {
+                let gammas = id.update(&mut self.correction, &error, omega0, self.step_scale);
+                status.step_size = gammas.iter().flatten().cloned().fold(0.0, f64::max);
+            }
+            None => update(&mut self.correction, &error, gamma, omega0, &self.axes),
+        }
         let mut clipped = self.clip(&before, lambda);
         self.updates_at_level += 1;
         if self.updates_at_level >= level.updates && !last_level {
             let next = self.schedule.levels[self.level + 1].lambda;
-            self.correction = transfer_speed(
-                &self.correction,
-                lambda,
-                next,
-                self.nominal_period,
-                &self.axes,
-            );
+            self.correction = self.transfer(&self.correction, lambda, next);
             // Errors at the new speed are not comparable with the old ones: the
             // best correction so far, moved by (29), is the rollback target, and
             // only the absolute bound applies until the first measurement there.
             self.anchor = self
                 .best_in_window()
-                .map(|(c, _)| transfer_speed(&c, lambda, next, self.nominal_period, &self.axes));
+                .map(|(c, _)| self.transfer(&c, lambda, next));
             self.level_history.clear();
             // (30)'s index restarts at the new λ, and so does the step.
             self.step_scale = 1.0;
             self.level += 1;
             self.updates_at_level = 0;
-            clipped |= self.clip(
-                &transfer_speed(&before, lambda, next, self.nominal_period, &self.axes),
-                next,
-            );
+            clipped |= self.clip(&self.transfer(&before, lambda, next), next);
             status.insert(Event::SpeedChanged);
         }
         if clipped {
@@ -918,6 +972,17 @@ impl Learner {
     pub fn start_from(&mut self, c: &Correction) {
         self.correction = spectrum_of(c);
     }
+}
+
+/// `a − b`, coefficient by coefficient.
+fn difference(a: &Spectrum, b: &Spectrum) -> Spectrum {
+    let mut out = a.clone();
+    for (o, q) in out.coefficients.iter_mut().zip(&b.coefficients) {
+        for axis in 0..3 {
+            o[axis] -= q[axis];
+        }
+    }
+    out
 }
 
 /// A correction sample carrying `spectrum` for periods at speed `lambda`.

@@ -14,6 +14,7 @@
 //! | [`mocap`], [`observer`] | Section V: motion capture and the Luenberger observer |
 //! | [`fourier`] | (11)–(17) |
 //! | [`learning`] | (18)–(19), (29), (30), Section V-B |
+//! | [`identification`] | Section VIII's outlook: Ĝ identified from the flights, a step size per harmonic |
 //! | [`experiment`] | the in-process composition (the reference run) |
 //! | [`mission`] | takeoff, hover, entry, exit, land and abort around the learning (not yet wired) |
 //! | [`msg`] | the samples the processes exchange |
@@ -30,6 +31,7 @@ pub mod dynamics;
 pub mod experiment;
 pub mod fourier;
 pub mod hardware;
+pub mod identification;
 pub mod learning;
 pub mod maneuver;
 pub mod math;
