@@ -308,6 +308,7 @@ mod tests {
             saturation_dominated: false,
             saturated_samples: [0; 5],
             saturated_error_share: 0.0,
+            model: None,
         }
     }
 

@@ -260,6 +260,32 @@ pub fn report(
         let _ = writeln!(s);
     }
 
+    if let Some(model) = records.iter().rev().find_map(|r| r.model) {
+        let _ = writeln!(s, "## The identified closed loop\n");
+        let _ = writeln!(
+            s,
+            "`learning.model = \"identified\"`: the fit of G(ω) = e^{{−jωd}}/(1 − τ²ω² + 2jζτω) per axis after the last iteration, ±2σ (the nominal model (18) has no delay).\n"
+        );
+        let _ = writeln!(
+            s,
+            "| axis | τ (s) | ζ | delay d (ms) | estimates used |\n|---|---|---|---|---|"
+        );
+        for (name, f) in ["x", "y", "z"].iter().zip(model) {
+            let _ = writeln!(
+                s,
+                "| {name} | {:.3} ± {:.3} | {:.3} ± {:.3} | {:.1} ± {:.1} | {} |",
+                f.tau_s,
+                f.ci[0],
+                f.zeta,
+                f.ci[1],
+                1e3 * f.delay_s,
+                1e3 * f.ci[2],
+                f.points
+            );
+        }
+        let _ = writeln!(s);
+    }
+
     let _ = writeln!(s, "## Flight\n");
     let _ = writeln!(
         s,

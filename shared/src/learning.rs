@@ -384,6 +384,26 @@ pub struct IterationRecord {
     /// Share of the squared error in saturated stretches, 0–1.
     #[serde(default)]
     pub saturated_error_share: f64,
+    /// `learning.model = "identified"`: the fitted closed loop per axis after
+    /// this iteration's evidence (absent for the nominal model).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<[FittedAxis; 3]>,
+}
+
+/// The fitted closed loop of one axis, G(ω) = e^{−jωd}/(1 − τ²ω² + 2jζτω),
+/// as `summary.json` carries it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FittedAxis {
+    /// Time constant τ, s.
+    pub tau_s: f64,
+    /// Damping ratio ζ.
+    pub zeta: f64,
+    /// Pure delay d, s.
+    pub delay_s: f64,
+    /// ±2σ half-widths of (τ s, ζ, d s); 0 while not fitted.
+    pub ci: [f64; 3],
+    /// Identified estimates the fit used (0: the nominal model).
+    pub points: u32,
 }
 
 impl IterationRecord {
@@ -408,6 +428,15 @@ impl IterationRecord {
                 s.saturated_rates[2],
             ],
             saturated_error_share: s.saturated_error_share,
+            model: (s.model == 1).then(|| {
+                [0, 1, 2].map(|axis| FittedAxis {
+                    tau_s: s.model_tau_s[axis],
+                    zeta: s.model_zeta[axis],
+                    delay_s: s.model_delay_s[axis],
+                    ci: s.model_ci[axis],
+                    points: s.model_points[axis],
+                })
+            }),
         }
     }
 }
@@ -776,6 +805,14 @@ impl Learner {
                 }
             }
             self.last_measured = Some((error.clone(), self.correction.clone(), lambda));
+            status.model = 1;
+            for (axis, m) in id.models().iter().enumerate() {
+                status.model_points[axis] = m.points;
+                status.model_tau_s[axis] = m.tau;
+                status.model_zeta[axis] = m.zeta;
+                status.model_delay_s[axis] = m.delay;
+                status.model_ci[axis] = m.ci;
+            }
         }
 
         let level = self.schedule.levels[self.level];

@@ -438,7 +438,7 @@ impl Event {
 /// What the learner concluded about one period (published by `learner`, one per period).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("quad_ilc::LearnerStatus.v2")]
+#[type_name("quad_ilc::LearnerStatus.v3")]
 pub struct LearnerStatus {
     /// Header.
     pub header: Header,
@@ -484,6 +484,19 @@ pub struct LearnerStatus {
     pub saturated_error_share: f64,
     /// The same share for thrust saturation alone, 0–1.
     pub thrust_saturated_error_share: f64,
+    /// The model (19) inverted: 0 the nominal G of (18), 1 identified
+    /// (`learning.model = "identified"`; the fields below are then its fit).
+    pub model: u32,
+    /// Identified estimates the fit of each axis used (0: not fitted yet).
+    pub model_points: [u32; 3],
+    /// Fitted closed-loop time constant τ per axis, s (typically 0.2–0.5).
+    pub model_tau_s: [f64; 3],
+    /// Fitted damping ratio ζ per axis (typically 0.5–1).
+    pub model_zeta: [f64; 3],
+    /// Fitted pure delay d per axis, s (typically 0–0.1).
+    pub model_delay_s: [f64; 3],
+    /// ±2σ half-widths of (τ s, ζ, d s) per axis: `model_ci[axis]`.
+    pub model_ci: [[f64; 3]; 3],
 }
 
 impl LearnerStatus {
@@ -527,6 +540,12 @@ impl Default for LearnerStatus {
             z_update_held: 0,
             saturated_error_share: 0.0,
             thrust_saturated_error_share: 0.0,
+            model: 0,
+            model_points: [0; 3],
+            model_tau_s: [0.0; 3],
+            model_zeta: [0.0; 3],
+            model_delay_s: [0.0; 3],
+            model_ci: [[0.0; 3]; 3],
         }
     }
 }
@@ -597,17 +616,18 @@ mod tests {
     use std::mem::{align_of, offset_of, size_of};
 
     #[test]
-    fn learner_status_v2_has_no_padding() {
-        // The v2 fields follow `samples_missing` as eight u32 and two f64; a reader
-        // of the type name can rely on this layout (no implicit padding).
+    fn learner_status_v3_has_no_padding() {
+        // The v2 fields follow `samples_missing` as eight u32 and two f64, the
+        // v3 fields (the identified model) as four u32 and eighteen f64; a
+        // reader of the type name can rely on this layout (no implicit padding).
         assert_eq!(align_of::<LearnerStatus>(), 8);
         let after = offset_of!(LearnerStatus, samples_missing) + 4;
         assert_eq!(offset_of!(LearnerStatus, saturated_thrust), after);
         assert_eq!(offset_of!(LearnerStatus, saturated_error_share), after + 32);
-        assert_eq!(
-            size_of::<LearnerStatus>(),
-            offset_of!(LearnerStatus, thrust_saturated_error_share) + 8
-        );
+        let v3 = offset_of!(LearnerStatus, thrust_saturated_error_share) + 8;
+        assert_eq!(offset_of!(LearnerStatus, model), v3);
+        assert_eq!(offset_of!(LearnerStatus, model_tau_s), v3 + 16);
+        assert_eq!(size_of::<LearnerStatus>(), v3 + 16 + 18 * 8);
         assert_eq!(size_of::<SetpointSample>() % 8, 0);
     }
 

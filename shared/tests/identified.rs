@@ -53,3 +53,38 @@ fn identified_runs_are_bit_for_bit_repeatable() {
         assert_eq!(bits(x), bits(y));
     }
 }
+
+#[test]
+fn on_the_nominal_plant_the_identified_loop_is_g_of_eq_18() {
+    // The nominal plant is exactly (10): what the learner identifies must be
+    // (18) with the controller's τ and ζ and no delay.
+    let text = "[experiment]\niterations = 8\ninitial_settle_periods = 2\n[learning]\nmodel = \"identified\"\nsettle_periods = 2\n[plant]\nmodel = \"nominal\"\n";
+    let cfg = Config::from_toml(text, "test").unwrap();
+    let out = run_in_process(&cfg, None, &mut NoMonitor).unwrap();
+    let fit = out
+        .records
+        .last()
+        .unwrap()
+        .model
+        .expect("the identified model");
+    let axes = cfg.controller.axes();
+    for axis in 0..2 {
+        let f = fit[axis];
+        assert!(f.points >= 2, "axis {axis}: {f:?}");
+        assert!(
+            (f.tau_s / axes[axis].tau - 1.0).abs() < 0.01,
+            "axis {axis}: {f:?}"
+        );
+        assert!(
+            (f.zeta / axes[axis].zeta - 1.0).abs() < 0.01,
+            "axis {axis}: {f:?}"
+        );
+        assert!(f.delay_s.abs() < 1e-3, "axis {axis}: {f:?}");
+        // Within its own confidence interval, which is finite.
+        assert!((f.tau_s - axes[axis].tau).abs() <= f.ci[0] && f.ci[0].is_finite());
+    }
+    // The figure-eight lies in the horizontal plane: z is never excited
+    // and keeps the nominal model.
+    assert_eq!(fit[2].points, 0);
+    assert_eq!(fit[2].tau_s, axes[2].tau);
+}

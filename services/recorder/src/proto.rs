@@ -310,6 +310,22 @@ fn status(s: &LearnerStatus) -> pb::LearnerStatus {
         z_update_held: s.z_update_held,
         saturated_error_share: s.saturated_error_share,
         thrust_saturated_error_share: s.thrust_saturated_error_share,
+        model: s.model,
+        fits: if s.model == 0 {
+            Vec::new()
+        } else {
+            (0..3)
+                .map(|axis| pb::AxisFit {
+                    tau_s: s.model_tau_s[axis],
+                    zeta: s.model_zeta[axis],
+                    delay_s: s.model_delay_s[axis],
+                    tau_ci_s: s.model_ci[axis][0],
+                    zeta_ci: s.model_ci[axis][1],
+                    delay_ci_s: s.model_ci[axis][2],
+                    points: s.model_points[axis],
+                })
+                .collect()
+        },
     }
 }
 
@@ -349,7 +365,22 @@ fn of_status(m: &pb::LearnerStatus) -> LearnerStatus {
         z_update_held: m.z_update_held,
         saturated_error_share: m.saturated_error_share,
         thrust_saturated_error_share: m.thrust_saturated_error_share,
+        model: m.model,
+        ..model_of(&m.fits)
     }
+}
+
+/// The model fields of a status from its fits (zeros where absent).
+fn model_of(fits: &[pb::AxisFit]) -> LearnerStatus {
+    let mut s = LearnerStatus::default();
+    for (axis, f) in fits.iter().take(3).enumerate() {
+        s.model_tau_s[axis] = f.tau_s;
+        s.model_zeta[axis] = f.zeta;
+        s.model_delay_s[axis] = f.delay_s;
+        s.model_ci[axis] = [f.tau_ci_s, f.zeta_ci, f.delay_ci_s];
+        s.model_points[axis] = f.points;
+    }
+    s
 }
 
 fn correction(c: &Correction) -> pb::Correction {
@@ -484,6 +515,10 @@ mod tests {
         s.header.capture_time_s = f64::NAN;
         s.header.publish_mono_ns = 17;
         s.coefficient_norms[2] = 0.123_456_789_012_345_67;
+        s.model = 1;
+        s.model_delay_s = [0.051, 0.055, 0.0];
+        s.model_ci[1] = [0.02, 0.06, 0.03];
+        s.model_points = [11, 12, 3];
         let Recorded::Status(back) = stored(&Recorded::Status(s)) else {
             panic!("a status")
         };
@@ -497,6 +532,10 @@ mod tests {
         assert_eq!(b.peak_error_m.to_bits(), s.peak_error_m.to_bits());
         assert_eq!(b.header.publish_mono_ns, 17);
         assert_eq!(b.saturated_rates, [1, 0, 7]);
+        assert_eq!(b.model, 1);
+        assert_eq!(b.model_delay_s, s.model_delay_s);
+        assert_eq!(b.model_ci, s.model_ci);
+        assert_eq!(b.model_points, s.model_points);
 
         let mut c = Correction {
             harmonics: 2,
