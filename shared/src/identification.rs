@@ -19,7 +19,8 @@
 //!   e^{−jωd}/(1 − τ²ω² + 2jζτω) — time constant τ, damping ζ, pure delay d —
 //!   by weighted Gauss–Newton (Levenberg–Marquardt), with ±2σ confidence
 //!   intervals from the weighted residuals. It extrapolates to frequencies not
-//!   yet excited (the next λ).
+//!   yet excited (the next λ), and gives the transfer (29) to the next λ
+//!   ([`Identifier::transfer_speed`], [`Identifier::transfer_with_reference`]).
 //!
 //! Learning with the model ([`Identifier::update`]): (19) with Ĝ in place of G
 //! and a step size per axis and harmonic that minimises the expected error of
@@ -67,6 +68,14 @@ pub struct IdentificationConfig {
     /// large changes are not quite linear), so an observation with set-point
     /// change x has noise of variance 2σ_e² + (ε|Ĝx|)². Typical 0.1–0.5.
     pub coupling: f64,
+    /// The transfer (29) to the next λ separates the reference's own lag for
+    /// the harmonics k = 0..=this ([`Identifier::transfer_with_reference`]);
+    /// above, plain (29) with the fitted model. Measured on the figure-eight
+    /// (`paper` vehicle, seeds 1–3): 1 cuts the error after a change of λ from
+    /// 12–28 cm to 5–14 cm; 2 cuts it to ≈ 3 cm at λ ≤ 0.85 but its
+    /// second-harmonic correction drives the body rates into their bound at
+    /// λ ≥ 0.9 and the ramp fails on two seeds of three. 0–32, typically 0–2.
+    pub reference_harmonics: usize,
 }
 
 impl Default for IdentificationConfig {
@@ -78,6 +87,7 @@ impl Default for IdentificationConfig {
             excitation: 3.0,
             max_step: 1.0,
             coupling: 0.3,
+            reference_harmonics: 1,
         }
     }
 }
@@ -92,6 +102,7 @@ impl IdentificationConfig {
             excitation: 0.0, 100.0;
             max_step: 0.01, 1.0;
             coupling: 0.0, 10.0;
+            reference_harmonics: 0.0, 32.0;
         });
         Ok(())
     }
@@ -354,6 +365,47 @@ impl Identifier {
     }
 }
 
+impl Identifier {
+    /// (29) with the reference trajectory's own response separated out, for
+    /// the harmonics k ≤ `reference_harmonics`. At λ1 the error without
+    /// correction is ẽ1 = E1 − Ĝ1 P̄1 (E1 measured while P̄1 was flown): the
+    /// reference's lag (Ĝ1 − 1)P* plus what disturbs the loop, D1. (28) takes
+    /// all of ẽ as the same at λ2; here only D is: ẽ2 = (Ĝ2 − 1)P* + D1, and
+    /// P̄2 = −Ĝ2⁻¹ẽ2 cancels it — the term (Ĝ2 − Ĝ1)P* that (28) leaves out,
+    /// predicted by the fitted model. `updated` is the correction after the
+    /// last update at λ1 (moved by [`Identifier::transfer_speed`] for the other
+    /// harmonics), `flown` the one E1 was measured with, `reference` P*
+    /// (the same coefficients at every λ), Ω0 = 2π/T.
+    #[allow(clippy::too_many_arguments)]
+    pub fn transfer_with_reference(
+        &self,
+        updated: &Spectrum,
+        flown: &Spectrum,
+        error: &Spectrum,
+        reference: &Spectrum,
+        lambda1: f64,
+        lambda2: f64,
+        nominal_period: f64,
+    ) -> Spectrum {
+        let omega0 = 2.0 * std::f64::consts::PI / nominal_period;
+        let mut out = self.transfer_speed(updated, lambda1, lambda2, nominal_period);
+        let harmonics = self.cfg.reference_harmonics;
+        for (k, p) in out.coefficients.iter_mut().enumerate().take(harmonics + 1) {
+            for axis in 0..3 {
+                let m = &self.models[axis];
+                let g1 = m.response(k as f64 * lambda1 * omega0);
+                let g2 = m.response(k as f64 * lambda2 * omega0);
+                let one = Complex::new(1.0, 0.0);
+                let r = reference.coefficients[k][axis];
+                let uncorrected = error.coefficients[k][axis] - g1 * flown.coefficients[k][axis];
+                let disturbance = uncorrected - (g1 - one) * r;
+                p[axis] = -((g2 - one) * r + disturbance) / g2;
+            }
+        }
+        out
+    }
+}
+
 /// Weighted least squares of (τ, ζ, d) to `data` (Levenberg–Marquardt from the
 /// nominal model); None with fewer than two frequencies.
 fn fit_axis(data: &[Estimate], nominal: AxisDynamics) -> Option<AxisModel> {
@@ -531,6 +583,49 @@ mod tests {
             assert!((m.delay - 0.03).abs() < m.ci[2].max(2e-3), "{m:?}");
             assert!((m.tau - 0.385).abs() < m.ci[0].max(2e-3), "{m:?}");
             assert!(m.ci.iter().all(|c| c.is_finite() && *c > 0.0), "{m:?}");
+        }
+    }
+
+    #[test]
+    fn the_reference_transfer_cancels_the_lag_change_that_29_leaves() {
+        // The model is exact (the nominal one) and nothing else disturbs the
+        // loop: at λ1 the converged correction is P̄1 = Ĝ1⁻¹(1 − Ĝ1)P*, E1 = 0.
+        let cfg = IdentificationConfig {
+            reference_harmonics: 2,
+            ..IdentificationConfig::default()
+        };
+        let id = Identifier::new(cfg, [NOMINAL; 3]);
+        let period = 3.3;
+        let w0 = 2.0 * std::f64::consts::PI / period;
+        let (l1, l2) = (0.85, 0.9);
+        let one = Complex::new(1.0, 0.0);
+        let reference = spectrum(3, |k, a| Complex::new(1.0 + k as f64, 0.5 * a as f64));
+        let g = |k: usize, l: f64| id.models()[0].response(k as f64 * l * w0);
+        let flown = spectrum(3, |k, a| {
+            (one - g(k, l1)) / g(k, l1) * reference.coefficients[k][a]
+        });
+        let zero = Spectrum::zeros(3);
+        let moved = id.transfer_with_reference(&flown, &flown, &zero, &reference, l1, l2, period);
+        let plain = id.transfer_speed(&flown, l1, l2, period);
+        for k in 0..=3 {
+            // The error at λ2: the reference's lag plus the correction's response.
+            let e2 = |p: &Spectrum| {
+                (g(k, l2) - one) * reference.coefficients[k][1] + g(k, l2) * p.coefficients[k][1]
+            };
+            if k <= 2 {
+                assert!(e2(&moved).norm() < 1e-12, "k {k}: {}", e2(&moved));
+            } else {
+                assert_eq!(
+                    moved.coefficients[k], plain.coefficients[k],
+                    "above: plain (29)"
+                );
+            }
+            if k >= 1 {
+                // (29) leaves (Ĝ2 − Ĝ1)P*.
+                let left = (g(k, l2) - g(k, l1)) * reference.coefficients[k][1];
+                assert!((e2(&plain) - left).norm() < 1e-12, "k {k}");
+                assert!(left.norm() > 1e-3);
+            }
         }
     }
 

@@ -461,6 +461,8 @@ struct PeriodAccumulator {
     errors: Vec<(f64, Vec3)>,
     /// Saturation flags of each entry of `errors` ([`SetpointSample::reserved`]).
     flags: Vec<u32>,
+    /// The reference p*(λt) at each entry of `errors` (identified model only).
+    nominal: Vec<(f64, Vec3)>,
 }
 
 /// Saturation statistics of a measurement (one or more periods).
@@ -557,6 +559,8 @@ pub struct Learner {
     /// The last measurement at the current λ: its error and the correction
     /// flown (the identifier's evidence is the change to the next).
     last_measured: Option<(Spectrum, Spectrum, f64)>,
+    /// P*, the Fourier coefficients of the reference (identified model only).
+    reference: Option<Spectrum>,
 }
 
 impl Learner {
@@ -608,6 +612,7 @@ impl Learner {
             identifier: (cfg_model == LearningModel::Identified)
                 .then(|| Identifier::new(identification, axes)),
             last_measured: None,
+            reference: None,
         }
     }
 
@@ -655,6 +660,7 @@ impl Learner {
                 invalid: 0,
                 errors: Vec::with_capacity(self.acc.errors.capacity()),
                 flags: Vec::with_capacity(self.acc.flags.capacity()),
+                nominal: Vec::with_capacity(self.acc.nominal.capacity()),
             };
             self.previous = std::mem::replace(&mut self.acc, next);
         }
@@ -669,9 +675,14 @@ impl Learner {
             self.acc.invalid += 1;
             return;
         }
-        let error = measured - msg::vec3(s.nominal_position);
-        self.acc.errors.push((s.time_in_period_s, error));
+        let nominal = msg::vec3(s.nominal_position);
+        self.acc
+            .errors
+            .push((s.time_in_period_s, measured - nominal));
         self.acc.flags.push(s.reserved);
+        if self.identifier.is_some() {
+            self.acc.nominal.push((s.time_in_period_s, nominal));
+        }
     }
 
     fn status(&mut self, period: u64, time_s: f64) -> LearnerStatus {
@@ -795,6 +806,11 @@ impl Learner {
         self.sum_sq = 0.0;
         self.count = 0;
         self.missing = 0;
+        if self.identifier.is_some() {
+            if let Ok(r) = decompose(&acc.nominal, omega0, self.cfg.harmonics) {
+                self.reference = Some(r);
+            }
+        }
         if let Some(id) = &mut self.identifier {
             // The evidence: what the last change of the set point did to the error.
             if let Some((e0, p0, l0)) = &self.last_measured {
@@ -865,7 +881,19 @@ impl Learner {
         self.updates_at_level += 1;
         if self.updates_at_level >= level.updates && !last_level {
             let next = self.schedule.levels[self.level + 1].lambda;
-            self.correction = self.transfer(&self.correction, lambda, next);
+            self.correction = match (&self.identifier, &self.reference, &self.last_measured) {
+                (Some(id), Some(r), Some((e1, p1, l1))) if *l1 == lambda => id
+                    .transfer_with_reference(
+                        &self.correction,
+                        p1,
+                        e1,
+                        r,
+                        lambda,
+                        next,
+                        self.nominal_period,
+                    ),
+                _ => self.transfer(&self.correction, lambda, next),
+            };
             // Errors at the new speed are not comparable with the old ones: the
             // best correction so far, moved by (29), is the rollback target, and
             // only the absolute bound applies until the first measurement there.
