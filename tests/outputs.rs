@@ -408,6 +408,41 @@ fn corrections_from_a_run_start_the_next_one_near_convergence_in_simulate_and_la
 }
 
 #[test]
+fn the_identified_model_is_saved_with_the_corrections_and_resumed_in_simulate_and_launch() {
+    let learner = "[learning]\nmodel = \"identified\"\n";
+    let (prefix, dir, file) = first_run(
+        "out-ident",
+        &format!("[experiment]\nlambda = 0.7\niterations = 3\n{learner}"),
+    );
+    let text = std::fs::read_to_string(&file).unwrap();
+    assert_eq!(text.matches("[[model]]").count(), 3, "{text}");
+    let saved = summary(&dir.join("first"));
+    let fit = saved.last().unwrap()["model"].clone();
+    assert!(fit[0]["points"].as_u64().unwrap() > 0, "{fit}");
+    let one = support::write_config(
+        &dir,
+        "one.toml",
+        &format!("[experiment]\nlambda = 0.7\niterations = 1\n{learner}"),
+    );
+    simulate_ok(&one, &dir.join("again"), &["--corrections", file.as_str()]);
+    // The next run's first iteration carries the saved fit, bit for bit.
+    assert_eq!(summary(&dir.join("again"))[0]["model"], fit);
+    let (status, stderr) = launch_from(&one, &dir.join("launched"), &prefix, file.as_str());
+    assert!(status.success(), "launch --corrections failed:\n{stderr}");
+    assert_eq!(
+        std::fs::read(dir.join("again/summary.json")).unwrap(),
+        std::fs::read(dir.join("launched/summary.json")).unwrap()
+    );
+    // The nominal learner writes no model.
+    let (_, dir2, nominal) = first_run("out-nomodel", "[experiment]\niterations = 1\n");
+    assert!(!std::fs::read_to_string(&nominal)
+        .unwrap()
+        .contains("[[model]]"));
+    let _ = std::fs::remove_dir_all(dir2);
+    assert_clean(&prefix);
+}
+
+#[test]
 fn corrections_for_another_harmonic_count_or_maneuver_are_refused_with_exit_2() {
     let (prefix, dir, file) = first_run("out-refuse", "[experiment]\niterations = 1\n");
     let file_arg = file.as_str();

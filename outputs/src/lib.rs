@@ -326,8 +326,12 @@ pub fn write_outputs(
     let mut written = Vec::new();
     let correction = final_correction(collector, start, info.cfg, &maneuver);
     let path = out.join(corrections::FILE);
-    quad_ilc_kit::corrections::save(&CorrectionsFile::new(&correction, &maneuver), &path)
-        .map_err(|e| anyhow::anyhow!(e))?;
+    let model = collector.records.iter().rev().find_map(|r| r.model);
+    quad_ilc_kit::corrections::save(
+        &CorrectionsFile::new(&correction, &maneuver).with_model(model),
+        &path,
+    )
+    .map_err(|e| anyhow::anyhow!(e))?;
     written.push(path);
     let figs = figures::write_all(&out.join("figures"), info, collector, &maneuver)
         .context("drawing the figures")?;

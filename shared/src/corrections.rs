@@ -122,6 +122,12 @@ pub struct CorrectionsFile {
     pub maneuver: FigureEightParams,
     /// P̄(kΩ0) for k = 0..=N.
     pub coefficients: Vec<Coefficient>,
+    /// `learning.model = "identified"`: the closed loop fitted by the run that
+    /// learnt the correction, x, y, z (`[[model]]` tables). A run of the
+    /// identified learner started from the file starts from this fit instead
+    /// of the nominal model. Absent for the nominal learner.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<Vec<crate::learning::FittedAxis>>,
 }
 
 impl CorrectionsFile {
@@ -145,7 +151,20 @@ impl CorrectionsFile {
                     im: c.coefficients_im[k],
                 })
                 .collect(),
+            model: None,
         }
+    }
+
+    /// The same file with the fitted closed loop `model` (x, y, z).
+    pub fn with_model(mut self, model: Option<[crate::learning::FittedAxis; 3]>) -> Self {
+        self.model = model.map(|m| m.to_vec());
+        self
+    }
+
+    /// The fitted closed loop it carries, if any.
+    pub fn fitted_model(&self) -> Option<[crate::learning::FittedAxis; 3]> {
+        let m = self.model.as_ref()?;
+        Some([m[0], m[1], m[2]])
     }
 
     /// The correction sample it holds.
@@ -224,6 +243,22 @@ impl CorrectionsFile {
             .all(|p| p.re.iter().chain(&p.im).all(|v| v.is_finite()));
         if !(finite && file.lambda.is_finite() && file.lambda > 0.0) {
             return Err(format_error("non-finite coefficient or λ".into()));
+        }
+        if let Some(model) = &file.model {
+            let sane = |f: &crate::learning::FittedAxis| {
+                f.tau_s.is_finite()
+                    && f.tau_s > 0.0
+                    && f.zeta.is_finite()
+                    && f.zeta > 0.0
+                    && f.delay_s.is_finite()
+                    && f.delay_s >= 0.0
+                    && f.ci.iter().all(|c| !c.is_nan() && *c >= 0.0)
+            };
+            if model.len() != 3 || !model.iter().all(sane) {
+                return Err(format_error(
+                    "expected three [[model]] tables (x, y, z) with positive finite tau_s and zeta and a delay_s ≥ 0".into(),
+                ));
+            }
         }
         Ok(file)
     }
@@ -312,6 +347,50 @@ mod tests {
         assert_eq!(got.coefficients_im, c.coefficients_im);
         assert_eq!(got.lambda, 0.7);
         back.start_for(&cfg, &maneuver, path).unwrap();
+    }
+
+    #[test]
+    fn a_fitted_model_reads_back_exactly_and_a_broken_one_is_refused() {
+        let cfg = Config::default();
+        let maneuver = FigureEight::design(&cfg.maneuver).unwrap();
+        let axis = |d: f64| crate::learning::FittedAxis {
+            tau_s: 0.31 + d,
+            zeta: 0.8,
+            delay_s: 0.048 / 3.0,
+            ci: [0.02, 0.05, 0.017],
+            points: 11,
+        };
+        let model = [axis(0.0), axis(0.01), axis(0.02)];
+        let file =
+            CorrectionsFile::new(&sample(&cfg, &maneuver), &maneuver).with_model(Some(model));
+        let text = file.to_toml();
+        let back = CorrectionsFile::parse(&text, "c.toml").unwrap();
+        assert_eq!(back.fitted_model(), Some(model));
+        // Two tables, or a negative delay: refused in one line.
+        let first = text.find("[[model]]").unwrap();
+        let two = format!(
+            "{}{}",
+            &text[..first],
+            &text[first..]
+                .splitn(2, "\n[[model]]")
+                .nth(1)
+                .map(|r| format!("[[model]]{r}"))
+                .unwrap()
+        );
+        let e = CorrectionsFile::parse(&two, "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("three [[model]] tables") && !e.contains('\n'),
+            "{e}"
+        );
+        let negative = text.replacen("delay_s = 0.016", "delay_s = -0.016", 1);
+        assert_ne!(negative, text);
+        assert!(CorrectionsFile::parse(&negative, "c.toml").is_err());
+        // Without a model the file has none.
+        let plain = CorrectionsFile::new(&sample(&cfg, &maneuver), &maneuver);
+        assert!(!plain.to_toml().contains("[[model]]"));
+        assert_eq!(plain.fitted_model(), None);
     }
 
     #[test]

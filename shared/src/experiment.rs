@@ -520,6 +520,17 @@ pub fn run_in_process(
     start: Option<&Correction>,
     monitor: &mut dyn Monitor,
 ) -> Result<RunOutput, ExperimentError> {
+    run_in_process_with(cfg, start, None, monitor)
+}
+
+/// [`run_in_process`], the identified learner starting from the fitted model
+/// `model` (saved with the start correction) when given.
+pub fn run_in_process_with(
+    cfg: &Config,
+    start: Option<&Correction>,
+    model: Option<&[crate::learning::FittedAxis; 3]>,
+    monitor: &mut dyn Monitor,
+) -> Result<RunOutput, ExperimentError> {
     cfg.validate()?;
     let maneuver = FigureEight::design(&cfg.maneuver)?;
     let rate = cfg.experiment.control_rate_hz;
@@ -548,6 +559,9 @@ pub fn run_in_process(
     if let Some(c) = &start {
         controller.start_from(c)?;
         learner.start_from(c);
+    }
+    if let Some(m) = model {
+        learner.start_model(m);
     }
     let limit = time_limit(cfg, maneuver.period());
     let mut out = RunOutput {

@@ -193,6 +193,12 @@ impl Identifier {
         }
     }
 
+    /// Starts from fitted models (saved by an earlier run): the priors of
+    /// every frequency come from them until this run's own evidence refits.
+    pub fn start_from(&mut self, models: [AxisModel; 3]) {
+        self.models = models;
+    }
+
     /// The configuration.
     pub fn config(&self) -> &IdentificationConfig {
         &self.cfg

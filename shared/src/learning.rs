@@ -393,6 +393,7 @@ pub struct IterationRecord {
 /// The fitted closed loop of one axis, G(ω) = e^{−jωd}/(1 − τ²ω² + 2jζτω),
 /// as `summary.json` carries it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct FittedAxis {
     /// Time constant τ, s.
     pub tau_s: f64,
@@ -1036,6 +1037,21 @@ impl Learner {
     /// counts as iteration 0.
     pub fn start_from(&mut self, c: &Correction) {
         self.correction = spectrum_of(c);
+    }
+
+    /// Starts the identified model from a fit saved with a correction (the
+    /// corrections file's `[[model]]`): the priors of every frequency come
+    /// from it. Nothing happens for the nominal model.
+    pub fn start_model(&mut self, fit: &[FittedAxis; 3]) {
+        if let Some(id) = &mut self.identifier {
+            id.start_from(fit.map(|f| crate::identification::AxisModel {
+                tau: f.tau_s,
+                zeta: f.zeta,
+                delay: f.delay_s,
+                ci: f.ci,
+                points: f.points,
+            }));
+        }
     }
 }
 

@@ -2,6 +2,7 @@
 
 use quad_ilc_core::config::Config;
 use quad_ilc_core::corrections::{CorrectionsError, CorrectionsFile};
+use quad_ilc_core::learning::FittedAxis;
 use quad_ilc_core::maneuver::FigureEight;
 use quad_ilc_core::msg::Correction;
 use quad_ilc_core::validate::ConfigError;
@@ -36,6 +37,14 @@ pub fn start_from(
 ) -> Result<Option<Correction>, ConfigError> {
     path.map(|p| load_start(p, cfg, maneuver).map(|(_, start)| start))
         .transpose()
+}
+
+/// The closed loop fitted by the run that saved `path` (identified learner),
+/// if the file carries one. Errors are configuration errors (exit 2).
+pub fn load_model(path: &Path) -> Result<Option<[FittedAxis; 3]>, ConfigError> {
+    load(path)
+        .map(|f| f.fitted_model())
+        .map_err(CorrectionsError::into_config_error)
 }
 
 /// Loads `path` and prepares it as the start of a run of `cfg` (the services'

@@ -36,6 +36,11 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     if let Some(start) = quad_ilc_kit::corrections::start_from(corrections_file, cfg, &maneuver)? {
         learner.start_from(&start);
     }
+    if let Some(path) = corrections_file {
+        if let Some(model) = quad_ilc_kit::corrections::load_model(path)? {
+            learner.start_model(&model);
+        }
+    }
     let corrections = kit.publisher(topics::CORRECTION)?;
     let statuses = kit.publisher(topics::LEARNER_STATUS)?;
     // Side consumer of the control rate's stream: in real time it reads the

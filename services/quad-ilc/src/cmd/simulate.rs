@@ -6,7 +6,7 @@
 //! `summary.json`. Progress goes to stderr while it runs.
 
 use super::fail;
-use quad_ilc_core::experiment::{run_in_process, Monitor};
+use quad_ilc_core::experiment::{run_in_process_with, Monitor};
 use quad_ilc_launcher::config;
 use quad_ilc_outputs::progress::{total_iterations, Progress};
 use quad_ilc_outputs::{write_outputs, write_summary, Collector, MissionLog, RunInfo, Tee};
@@ -58,7 +58,23 @@ pub fn run(args: Args) -> ExitCode {
     if let Some(r) = recording.as_mut() {
         monitors.insert(0, r);
     }
-    let result = run_in_process(&cfg, start.as_ref().map(|s| &s.0), &mut Tee(monitors));
+    // The identified learner resumes from the fit saved with the correction.
+    let model = match args
+        .run
+        .corrections
+        .as_deref()
+        .map(config::load_model)
+        .transpose()
+    {
+        Ok(m) => m.flatten(),
+        Err(e) => return fail(e, 2),
+    };
+    let result = run_in_process_with(
+        &cfg,
+        start.as_ref().map(|s| &s.0),
+        model.as_ref(),
+        &mut Tee(monitors),
+    );
     progress.finish();
     let out = match result {
         Ok(out) => out,
