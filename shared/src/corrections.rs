@@ -368,15 +368,8 @@ mod tests {
         assert_eq!(back.fitted_model(), Some(model));
         // Two tables, or a negative delay: refused in one line.
         let first = text.find("[[model]]").unwrap();
-        let two = format!(
-            "{}{}",
-            &text[..first],
-            &text[first..]
-                .splitn(2, "\n[[model]]")
-                .nth(1)
-                .map(|r| format!("[[model]]{r}"))
-                .unwrap()
-        );
+        let (_, rest) = text[first..].split_once("\n[[model]]").unwrap();
+        let two = format!("{}[[model]]{rest}", &text[..first]);
         let e = CorrectionsFile::parse(&two, "c.toml")
             .unwrap_err()
             .to_string();
