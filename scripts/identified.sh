@@ -17,6 +17,13 @@ seeds=("$@")
 [ ${#seeds[@]} -gt 0 ] || seeds=(1 2 3)
 
 cell() { "$ex" --cell "$@" | cut -f3; }
+# The largest norm (cm) of the first iteration at each new λ of a ramp.
+jumps() {
+  "$ex" --verbose "$@" | awk '$2 == "λ" && $1 ~ /^[0-9]+$/ {
+      if (seen && $3 != last) printf "%s%s", (n++ ? ", " : ""), $7
+      seen = 1; last = $3
+    } END { print "" }'
+}
 
 echo "| case | seed | nominal G (18), γ by (30) | identified Ĝ, γ per harmonic |"
 echo "|---|---|---|---|"
@@ -27,4 +34,15 @@ for case in fixed lambda09 direct ramp; do
     identified=$(cell "launch/identified/$case.toml" "${s[@]}")
     echo "| $case | $seed | $nominal | $identified |"
   done
+done
+echo
+echo "Ramp: largest ‖E(kΩ0)‖ (cm) of the first iteration after each change of λ (0.75 … 1.0)"
+echo
+echo "| seed | nominal G (18), γ by (30) | identified Ĝ |"
+echo "|---|---|---|"
+for seed in "${seeds[@]}"; do
+  s=(--set "plant.seed=$seed")
+  nominal=$(jumps launch/identified/ramp.toml "${s[@]}" --set 'learning.model="nominal"' --set 'learning.step_size="paper"')
+  identified=$(jumps launch/identified/ramp.toml "${s[@]}")
+  echo "| $seed | $nominal | $identified |"
 done
