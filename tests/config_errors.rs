@@ -48,6 +48,19 @@ const BAD: &[(&str, &[&str])] = &[
     ("[maneuver]\nlength_m = -1.0\n", &["length_m"]),
     ("[maneuver]\nthrust_max_mps2 = 9.0\n", &["thrust_max_mps2"]),
     ("[launch]\nclock = \"sundial\"\n", &["sundial"]),
+    // Issue 19: a maneuver outside the flight volume is refused, not flown at the wall.
+    (
+        "[maneuver]\nheight_m = -10.0\n",
+        &["maneuver", "flight volume", "z = -10.000"],
+    ),
+    (
+        "[maneuver]\nheight_m = 1e300\n",
+        &["maneuver", "flight volume"],
+    ),
+    (
+        "[maneuver]\nlength_m = 9.0\n",
+        &["maneuver", "flight volume", "safety.volume_max_m[0]"],
+    ),
 ];
 
 fn run(args: &[&str]) -> (Option<i32>, String) {
@@ -155,5 +168,34 @@ fn a_corrupted_corrections_file_is_one_line_and_exit_2() {
             stderr.contains(name) && !stderr.contains("panicked"),
             "{name}: {stderr}"
         );
+    }
+}
+
+#[test]
+fn a_non_finite_duration_on_a_service_command_line_is_exit_2_not_a_panic() {
+    // Issue 19 (11): `observer --connect-timeout-s nan` used to panic in `secs()`.
+    for (service, flag) in [
+        ("observer", "--connect-timeout-s"),
+        ("controller", "--connect-timeout-s"),
+        ("plant-sim", "--command-timeout-s"),
+    ] {
+        for bad in ["nan", "inf", "-1"] {
+            let out = Command::new(support::bin(service))
+                .arg(format!("{flag}={bad}"))
+                .output()
+                .expect("service runs");
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(
+                out.status.code(),
+                Some(2),
+                "{service} {flag} {bad}: {stderr}"
+            );
+            assert!(
+                !stderr.contains("panicked"),
+                "{service} {flag} {bad}: {stderr}"
+            );
+            let first = stderr.lines().next().unwrap_or_default();
+            assert!(first.contains(flag), "{service} {flag} {bad}: {stderr}");
+        }
     }
 }

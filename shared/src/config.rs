@@ -347,6 +347,36 @@ pub struct Config {
 }
 
 impl Config {
+    /// The nominal path p* stays inside the flight volume `[safety]
+    /// volume_min_m`–`volume_max_m` (checked at 2000 points of a period): a
+    /// maneuver the vehicle would have to fly outside it is refused here,
+    /// not clamped at the wall in flight.
+    fn check_path_in_volume(
+        &self,
+        eight: &crate::maneuver::FigureEight,
+    ) -> Result<(), ConfigError> {
+        const POINTS: usize = 2000;
+        let (lo, hi) = (self.safety.volume_min_m, self.safety.volume_max_m);
+        for i in 0..POINTS {
+            let p = eight
+                .sample(eight.period() * i as f64 / POINTS as f64)
+                .position;
+            for (axis, name) in ["x", "y", "z"].iter().enumerate() {
+                let v = p[axis];
+                if !(v >= lo[axis] && v <= hi[axis]) {
+                    return Err(ConfigError::Invalid {
+                        key: "maneuver".into(),
+                        reason: format!(
+                            "the nominal path leaves the flight volume: {name} = {v:.3} m, outside safety.volume_min_m[{axis}]..safety.volume_max_m[{axis}] = {}..{} m",
+                            lo[axis], hi[axis]
+                        ),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Parses TOML text; `origin` names the source in errors.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let cfg: Config = toml::from_str(text).map_err(|e| {
@@ -381,11 +411,12 @@ impl Config {
         self.experiment.validate()?;
         self.learning.validate()?;
         self.check_samples_per_period(eight.period())?;
+        self.safety.validate()?;
+        self.check_path_in_volume(&eight)?;
         self.plant.validate()?;
         self.mocap.validate()?;
         self.observer.validate()?;
         self.controller.validate()?;
-        self.safety.validate()?;
         self.mavlink.validate()?;
         self.natnet.validate()?;
         self.mission.validate()?;

@@ -46,7 +46,7 @@ pub struct CommonArgs {
     #[arg(long, value_parser = parse_clock)]
     pub clock: Option<ClockMode>,
     /// Give up if the pipeline is not connected after this many seconds.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, value_parser = parse_seconds)]
     pub connect_timeout_s: f64,
     /// Before blocking, poll the inputs for up to this long, µs (latency
     /// benchmarks; burns a core while spinning). 0: purely event driven.
@@ -119,6 +119,16 @@ impl CommonArgs {
     /// The latency log asked for by `--latency-log` (inert without it).
     pub fn latency_log(&self) -> LatencyLog {
         LatencyLog::new(self.latency_log.clone())
+    }
+}
+
+/// A command-line duration in seconds: a finite number, 0–1e9 (clap reports
+/// anything else in one line and exits 2).
+pub fn parse_seconds(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && (0.0..=1e9).contains(&v) => Ok(v),
+        Ok(v) => Err(format!("expected seconds in 0..=1e9, got {v}")),
+        Err(_) => Err(format!("expected a number of seconds, got {s:?}")),
     }
 }
 
@@ -438,7 +448,27 @@ pub fn wait_for_subscribers(
     }
 }
 
-/// Seconds as a `Duration`, saturating.
+/// Seconds as a `Duration`, saturating (NaN: zero; never panics).
 pub fn secs(s: f64) -> Duration {
+    if s.is_nan() {
+        return Duration::ZERO;
+    }
     Duration::from_secs_f64(s.clamp(0.0, 1e9))
+}
+
+#[cfg(test)]
+mod seconds_tests {
+    use super::*;
+
+    #[test]
+    fn seconds_on_the_command_line_are_finite_and_never_panic() {
+        assert_eq!(parse_seconds("2.5"), Ok(2.5));
+        assert_eq!(parse_seconds("0"), Ok(0.0));
+        for bad in ["nan", "NaN", "inf", "-1", "1e12", "soon", ""] {
+            assert!(parse_seconds(bad).is_err(), "{bad}");
+        }
+        assert_eq!(secs(f64::NAN), Duration::ZERO);
+        assert_eq!(secs(-3.0), Duration::ZERO);
+        assert_eq!(secs(f64::INFINITY), Duration::from_secs_f64(1e9));
+    }
 }

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 #[derive(Debug, clap::Args)]
 struct Args {
     /// Commands older than this make the vehicle fly its failsafe (real time), s.
-    #[arg(long, default_value_t = Options::default().command_timeout_s)]
+    #[arg(long, default_value_t = Options::default().command_timeout_s, value_parser = quad_ilc_kit::parse_seconds)]
     command_timeout_s: f64,
 }
 
