@@ -108,28 +108,31 @@ impl IdentificationConfig {
     }
 }
 
-/// The closed-loop model of one axis: G(ω) = e^{−jωd}/(1 − τ²ω² + 2jζτω).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct AxisModel {
+/// The closed-loop model of one axis, G(ω) = e^{−jωd}/(1 − τ²ω² + 2jζτω): the
+/// identifier's fit, as the status, `summary.json` and the corrections file
+/// carry it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FittedAxis {
     /// Time constant τ, s.
-    pub tau: f64,
+    pub tau_s: f64,
     /// Damping ratio ζ.
     pub zeta: f64,
     /// Pure delay d, s.
-    pub delay: f64,
-    /// Half-widths of the ±2σ confidence intervals of (τ, ζ, d); 0 before a fit.
+    pub delay_s: f64,
+    /// ±2σ half-widths of (τ s, ζ, d s); 0 while not fitted.
     pub ci: [f64; 3],
-    /// Estimates the fit used (0: the nominal model, not fitted).
+    /// Identified estimates the fit used (0: the nominal model, not fitted).
     pub points: u32,
 }
 
-impl AxisModel {
+impl FittedAxis {
     /// The nominal model (10): no delay, not fitted.
     pub fn nominal(axis: AxisDynamics) -> Self {
         Self {
-            tau: axis.tau,
+            tau_s: axis.tau,
             zeta: axis.zeta,
-            delay: 0.0,
+            delay_s: 0.0,
             ci: [0.0; 3],
             points: 0,
         }
@@ -137,7 +140,7 @@ impl AxisModel {
 
     /// G(ω).
     pub fn response(&self, omega: f64) -> Complex {
-        response(self.tau, self.zeta, self.delay, omega)
+        response(self.tau_s, self.zeta, self.delay_s, omega)
     }
 }
 
@@ -176,7 +179,7 @@ pub struct Identifier {
     /// Per axis, the estimates sorted by frequency.
     points: [Vec<Estimate>; 3],
     /// Per axis, the fitted model (the nominal one before a fit).
-    models: [AxisModel; 3],
+    models: [FittedAxis; 3],
 }
 
 /// Two frequencies are the same estimate if they differ by less than this, relative.
@@ -189,13 +192,13 @@ impl Identifier {
             cfg,
             nominal,
             points: [Vec::new(), Vec::new(), Vec::new()],
-            models: nominal.map(AxisModel::nominal),
+            models: nominal.map(FittedAxis::nominal),
         }
     }
 
     /// Starts from fitted models (saved by an earlier run): the priors of
     /// every frequency come from them until this run's own evidence refits.
-    pub fn start_from(&mut self, models: [AxisModel; 3]) {
+    pub fn start_from(&mut self, models: [FittedAxis; 3]) {
         self.models = models;
     }
 
@@ -205,7 +208,7 @@ impl Identifier {
     }
 
     /// The fitted model of each axis.
-    pub fn models(&self) -> &[AxisModel; 3] {
+    pub fn models(&self) -> &[FittedAxis; 3] {
         &self.models
     }
 
@@ -414,7 +417,7 @@ impl Identifier {
 
 /// Weighted least squares of (τ, ζ, d) to `data` (Levenberg–Marquardt from the
 /// nominal model); None with fewer than two frequencies.
-fn fit_axis(data: &[Estimate], nominal: AxisDynamics) -> Option<AxisModel> {
+fn fit_axis(data: &[Estimate], nominal: AxisDynamics) -> Option<FittedAxis> {
     if data.len() < 2 {
         return None;
     }
@@ -504,10 +507,10 @@ fn fit_axis(data: &[Estimate], nominal: AxisDynamics) -> Option<AxisModel> {
     let ci = jtj.try_inverse().map_or([f64::INFINITY; 3], |cov| {
         [0, 1, 2].map(|q| 2.0 * (s2 * cov[(q, q)]).max(0.0).sqrt())
     });
-    Some(AxisModel {
-        tau: theta[0],
+    Some(FittedAxis {
+        tau_s: theta[0],
         zeta: theta[1],
-        delay: theta[2],
+        delay_s: theta[2],
         ci,
         points: data.len() as u32,
     })
@@ -586,8 +589,8 @@ mod tests {
                 // none, and then the fitted model predicts them.
             }
             let m = id.models()[axis];
-            assert!((m.delay - 0.03).abs() < m.ci[2].max(2e-3), "{m:?}");
-            assert!((m.tau - 0.385).abs() < m.ci[0].max(2e-3), "{m:?}");
+            assert!((m.delay_s - 0.03).abs() < m.ci[2].max(2e-3), "{m:?}");
+            assert!((m.tau_s - 0.385).abs() < m.ci[0].max(2e-3), "{m:?}");
             assert!(m.ci.iter().all(|c| c.is_finite() && *c > 0.0), "{m:?}");
         }
     }

@@ -390,22 +390,7 @@ pub struct IterationRecord {
     pub model: Option<[FittedAxis; 3]>,
 }
 
-/// The fitted closed loop of one axis, G(ω) = e^{−jωd}/(1 − τ²ω² + 2jζτω),
-/// as `summary.json` carries it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FittedAxis {
-    /// Time constant τ, s.
-    pub tau_s: f64,
-    /// Damping ratio ζ.
-    pub zeta: f64,
-    /// Pure delay d, s.
-    pub delay_s: f64,
-    /// ±2σ half-widths of (τ s, ζ, d s); 0 while not fitted.
-    pub ci: [f64; 3],
-    /// Identified estimates the fit used (0: the nominal model).
-    pub points: u32,
-}
+pub use crate::identification::FittedAxis;
 
 impl IterationRecord {
     /// The record carried by a status sample with [`Event::Measured`].
@@ -617,11 +602,6 @@ impl Learner {
         }
     }
 
-    /// The identification state (`model = "identified"`).
-    pub fn identifier(&self) -> Option<&Identifier> {
-        self.identifier.as_ref()
-    }
-
     /// (29) with the learner's model.
     fn transfer(&self, c: &Spectrum, lambda1: f64, lambda2: f64) -> Spectrum {
         match &self.identifier {
@@ -825,9 +805,9 @@ impl Learner {
             status.model = 1;
             for (axis, m) in id.models().iter().enumerate() {
                 status.model_points[axis] = m.points;
-                status.model_tau_s[axis] = m.tau;
+                status.model_tau_s[axis] = m.tau_s;
                 status.model_zeta[axis] = m.zeta;
-                status.model_delay_s[axis] = m.delay;
+                status.model_delay_s[axis] = m.delay_s;
                 status.model_ci[axis] = m.ci;
             }
         }
@@ -1044,13 +1024,7 @@ impl Learner {
     /// from it. Nothing happens for the nominal model.
     pub fn start_model(&mut self, fit: &[FittedAxis; 3]) {
         if let Some(id) = &mut self.identifier {
-            id.start_from(fit.map(|f| crate::identification::AxisModel {
-                tau: f.tau_s,
-                zeta: f.zeta,
-                delay: f.delay_s,
-                ci: f.ci,
-                points: f.points,
-            }));
+            id.start_from(*fit);
         }
     }
 }
