@@ -725,7 +725,7 @@ fn the_hardware_launch_file_declares_the_hardware_composition() {
     assert_eq!(cfg.natnet.version().unwrap(), (4, 1));
     // The figure-eight (from (0, Rs) over x ∈ [−Rs, L + Rs]) fits the set-point
     // volume: the mission would not take off otherwise.
-    let eight = quad_ilc_core::maneuver::FigureEight::design(&cfg.maneuver).unwrap();
+    let eight = quad_ilc_core::maneuver::Maneuver::design(&cfg.maneuver).unwrap();
     let mission = quad_ilc_core::mission::Mission::new(
         cfg.mission.clone(),
         &cfg.safety,

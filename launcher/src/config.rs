@@ -4,7 +4,7 @@
 
 use anyhow::Context;
 use quad_ilc_core::config::{ClockMode, Config};
-use quad_ilc_core::maneuver::FigureEight;
+use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::msg::Correction;
 use std::path::{Path, PathBuf};
 
@@ -15,7 +15,7 @@ pub const RESOLVED_FILE: &str = "config.toml";
 pub fn load(path: &Path) -> anyhow::Result<Config> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read config {}", path.display()))?;
-    Ok(Config::from_toml(&text, &path.display().to_string())?)
+    Ok(quad_ilc_kit::config_from_text(&text, path)?)
 }
 
 /// Writes `cfg` to `path` as TOML (after a `# header` line) and checks that
@@ -23,7 +23,7 @@ pub fn load(path: &Path) -> anyhow::Result<Config> {
 pub fn write_resolved(cfg: &Config, path: &Path, header: &str) -> anyhow::Result<PathBuf> {
     cfg.validate().context("the resolved configuration")?;
     let text = toml::to_string(cfg).context("serialising the configuration")?;
-    let back = Config::from_toml(&text, &path.display().to_string())
+    let back = quad_ilc_kit::config_from_text(&text, path)
         .context("the resolved configuration does not read back")?;
     anyhow::ensure!(
         back == *cfg,
@@ -41,7 +41,7 @@ pub fn write_resolved(cfg: &Config, path: &Path, header: &str) -> anyhow::Result
 /// correction as saved and as it starts the run (moved to the first λ).
 /// Errors are one line.
 pub fn load_start(path: &Path, cfg: &Config) -> anyhow::Result<(Correction, Correction)> {
-    let maneuver = FigureEight::design(&cfg.maneuver).context("maneuver")?;
+    let maneuver = Maneuver::design(&cfg.maneuver).context("maneuver")?;
     Ok(quad_ilc_kit::corrections::load_start(path, cfg, &maneuver)?)
 }
 

@@ -16,7 +16,6 @@ use crate::{ManeuverIdentity, SUMMARY_FILE};
 use anyhow::Context;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use quad_ilc_core::config::Config;
 use quad_ilc_core::learning::IterationRecord;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -98,7 +97,7 @@ impl Run {
                 let cfg_path = dir.join("config.toml");
                 match std::fs::read_to_string(&cfg_path) {
                     Ok(t) => {
-                        let cfg = Config::from_toml(&t, &cfg_path.display().to_string())?;
+                        let cfg = quad_ilc_kit::config_from_text(&t, &cfg_path)?;
                         Some(ManeuverIdentity::of(&cfg.maneuver))
                     }
                     Err(_) => None,
@@ -150,7 +149,7 @@ pub fn read_runs(dirs: &[PathBuf]) -> Result<Vec<Run>, Error> {
 
 /// Errors on the first run whose maneuver differs from the first known one.
 pub fn check_same_maneuver(runs: &[Run]) -> Result<(), Error> {
-    let mut known = runs.iter().filter_map(|r| r.maneuver.map(|m| (r, m)));
+    let mut known = runs.iter().filter_map(|r| r.maneuver.as_ref().map(|m| (r, m)));
     let Some((first, m0)) = known.next() else {
         return Ok(());
     };
@@ -224,7 +223,7 @@ fn cm(v: f64) -> String {
 pub fn table(runs: &[Run], figure_stem: &str) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# Comparison of {} runs\n", runs.len());
-    match runs.iter().find_map(|r| r.maneuver) {
+    match runs.iter().find_map(|r| r.maneuver.clone()) {
         Some(m) => {
             let _ = writeln!(s, "Maneuver: {m}.\n");
         }
@@ -317,7 +316,7 @@ mod tests {
         let its: Vec<_> = (0..3).map(|i| record(i, scale / (i + 1) as f64)).collect();
         let mut v = serde_json::json!({ "iterations": its });
         if let Some(p) = params {
-            v["maneuver"] = serde_json::to_value(ManeuverIdentity::of(&p)).unwrap();
+            v["maneuver"] = serde_json::to_value(ManeuverIdentity::of(&p.into())).unwrap();
         }
         std::fs::write(dir.join(SUMMARY_FILE), v.to_string()).unwrap();
     }
@@ -330,8 +329,8 @@ mod tests {
 
     #[test]
     fn the_maneuver_identity_is_flat_and_reads_back() {
-        let id = ManeuverIdentity::of(&FigureEightParams::default());
-        let v = serde_json::to_value(id).unwrap();
+        let id = ManeuverIdentity::of(&FigureEightParams::default().into());
+        let v = serde_json::to_value(&id).unwrap();
         assert_eq!(v["length_m"], 4.0);
         assert!(v["period_s"].as_f64().unwrap() > 1.0, "{v}");
         let back: ManeuverIdentity = serde_json::from_value(v).unwrap();
@@ -351,7 +350,7 @@ mod tests {
         write_run(&d.join("d"), None, 0.5);
         let dirs: Vec<PathBuf> = ["a", "b", "c", "d"].iter().map(|n| d.join(n)).collect();
         let (runs, written) = compare(&dirs, &d.join("out")).unwrap();
-        assert_eq!(runs[2].maneuver, Some(ManeuverIdentity::of(&p)));
+        assert_eq!(runs[2].maneuver, Some(ManeuverIdentity::of(&p.into())));
         assert_eq!(runs[3].maneuver, None);
         assert_eq!(written.len(), 3);
         let md = std::fs::read_to_string(d.join("out").join(TABLE_FILE)).unwrap();
@@ -376,7 +375,7 @@ mod tests {
         assert_eq!(err.exit_code(), 2);
         let msg = err.to_string();
         assert!(
-            msg.contains("different maneuvers") && msg.contains("L 5 m"),
+            msg.contains("different maneuvers") && msg.contains("length_m = 5.0"),
             "{msg}"
         );
         assert!(!msg.contains('\n'), "{msg}");

@@ -2,7 +2,9 @@
 //!
 //! - `fig3_horizontal_plane`: Fig. 3 — nominal p* (black dotted), the set point
 //!   p̂ after convergence (blue dashed), the vehicle path of the first iteration
-//!   (thick red) and after convergence (thin blue), horizontal plane.
+//!   (thick red) and after convergence (thin blue), horizontal plane; for a
+//!   path that moves in z, `side_view` draws the same in the vertical plane
+//!   of z and the horizontal axis along which the path extends most.
 //! - `fig4_coefficient_norms` (fixed speed) or `fig5_coefficient_norms` (ramp):
 //!   Fig. 4/5 — ‖E(kΩ0)‖ per harmonic k against the iteration, log scale, one
 //!   line per k, the changes of λ marked.
@@ -18,7 +20,7 @@ use crate::{Collector, FlightSample, MeasuredPeriod, RunInfo};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use quad_ilc_core::config::ScheduleKind;
-use quad_ilc_core::maneuver::FigureEight;
+use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_recorder::tracking_error;
 use std::path::{Path, PathBuf};
 
@@ -32,6 +34,8 @@ type ErrorLine = (String, RGBColor, u32, Vec<(f64, f64)>);
 enum Figure<'a> {
     Plane {
         title: String,
+        /// Axis labels (horizontal, vertical).
+        labels: (&'static str, &'static str),
         nominal: Vec<(f64, f64)>,
         setpoint: Option<(String, Vec<(f64, f64)>)>,
         first: Option<(String, Vec<(f64, f64)>)>,
@@ -57,11 +61,12 @@ impl Chart for Figure<'_> {
         match self {
             Figure::Plane {
                 title,
+                labels,
                 nominal,
                 setpoint,
                 first,
                 last,
-            } => draw_plane(root, title, nominal, setpoint, first, last),
+            } => draw_plane(root, title, *labels, nominal, setpoint, first, last),
             Figure::Norms { title, rows } => draw_norms(root, title, rows),
             Figure::Error { title, series } => draw_error(root, title, series),
         }
@@ -91,6 +96,7 @@ fn bounds<'a>(sets: impl Iterator<Item = &'a [(f64, f64)]>) -> (f64, f64, f64, f
 fn draw_plane<DB>(
     root: &DrawingArea<DB, Shift>,
     title: &str,
+    labels: (&str, &str),
     nominal: &[(f64, f64)],
     setpoint: &Option<(String, Vec<(f64, f64)>)>,
     first: &Option<(String, Vec<(f64, f64)>)>,
@@ -121,7 +127,7 @@ where
     }
     let mut chart = builder(root, title)
         .build_cartesian_2d(cx - half_x..cx + half_x, cy - half_y..cy + half_y)?;
-    mesh(&mut chart, "p₁ (m)", "p₂ (m)").draw()?;
+    mesh(&mut chart, labels.0, labels.1).draw()?;
     chart
         .draw_series(DottedLineSeries::new(nominal.iter().copied(), 0, 9, |c| {
             Circle::new(c, 2, BLACK.filled())
@@ -264,8 +270,14 @@ fn save(fig: &Figure<'_>, dir: &Path, stem: &str) -> anyhow::Result<[PathBuf; 2]
     chart::save(fig, &dir.join(stem), SIZE)
 }
 
-fn xy(points: impl Iterator<Item = [f64; 3]>) -> Vec<(f64, f64)> {
-    points.map(|p| (p[0], p[1])).collect()
+fn project(points: impl Iterator<Item = [f64; 3]>, axes: (usize, usize)) -> Vec<(f64, f64)> {
+    points.map(|p| (p[axes.0], p[axes.1])).collect()
+}
+
+/// Axis labels of the plane spanned by world axes `axes`.
+fn plane_labels(axes: (usize, usize)) -> (&'static str, &'static str) {
+    const NAMES: [&str; 3] = ["p₁ = x (m)", "p₂ = y (m)", "p₃ = z (m)"];
+    (NAMES[axes.0], NAMES[axes.1])
 }
 
 fn describe(p: &MeasuredPeriod) -> String {
@@ -285,18 +297,24 @@ pub fn write_all(
     dir: &Path,
     info: &RunInfo<'_>,
     c: &Collector,
-    maneuver: &FigureEight,
+    maneuver: &Maneuver,
 ) -> anyhow::Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir)?;
     let mut files = Vec::new();
 
     let period = maneuver.period();
-    let nominal: Vec<(f64, f64)> = (0..=600)
+    let path: Vec<[f64; 3]> = (0..=600)
         .map(|i| {
             let p = maneuver.sample(period * i as f64 / 600.0).position;
-            (p.x, p.y)
+            [p.x, p.y, p.z]
         })
         .collect();
+    let extent = |axis: usize| {
+        let (lo, hi) = path.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p[axis]), hi.max(p[axis]))
+        });
+        hi - lo
+    };
     let last_distinct = c
         .last
         .as_ref()
@@ -311,29 +329,44 @@ pub fn write_all(
         (_, Some(l)) => format!("λ = {:.2}, T = {:.2} s", l.lambda, l.period_s),
         _ => "no iteration measured".to_string(),
     };
-    let plane = Figure::Plane {
-        title: format!("Fig. 3 — horizontal plane ({lambda_text})"),
-        nominal,
+    let plane = |title: String, axes: (usize, usize)| Figure::Plane {
+        title,
+        labels: plane_labels(axes),
+        nominal: project(path.iter().copied(), axes),
         setpoint: last_distinct.map(|l| {
             (
                 format!("set point, {}", describe(l)),
-                xy(l.samples.iter().map(|s| s.setpoint_position)),
+                project(l.samples.iter().map(|s| s.setpoint_position), axes),
             )
         }),
         first: c.first.as_ref().map(|f| {
             (
                 format!("vehicle, {}", describe(f)),
-                xy(f.samples.iter().map(|s| s.measured_position)),
+                project(f.samples.iter().map(|s| s.measured_position), axes),
             )
         }),
         last: last_distinct.map(|l| {
             (
                 format!("vehicle, {}", describe(l)),
-                xy(l.samples.iter().map(|s| s.measured_position)),
+                project(l.samples.iter().map(|s| s.measured_position), axes),
             )
         }),
     };
-    files.extend(save(&plane, dir, "fig3_horizontal_plane")?);
+    files.extend(save(
+        &plane(format!("Fig. 3 — horizontal plane ({lambda_text})"), (0, 1)),
+        dir,
+        "fig3_horizontal_plane",
+    )?);
+    // A path that moves in z (by more than 1 cm) also gets a side view.
+    if extent(2) > 0.01 {
+        let along = if extent(0) >= extent(1) { 0 } else { 1 };
+        let name = ["x", "y"][along];
+        files.extend(save(
+            &plane(format!("Side view, {name}–z plane ({lambda_text})"), (along, 2)),
+            dir,
+            "side_view",
+        )?);
+    }
 
     let cm: Vec<Vec<f64>> = c
         .records

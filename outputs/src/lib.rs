@@ -32,7 +32,7 @@ use quad_ilc_core::corrections::{self, CorrectionsFile};
 use quad_ilc_core::experiment::{Monitor, TickRecord};
 use quad_ilc_core::fourier::Spectrum;
 use quad_ilc_core::learning::{correction_sample, IterationRecord};
-use quad_ilc_core::maneuver::{FigureEight, FigureEightParams};
+use quad_ilc_core::maneuver::{Maneuver, ManeuverParams};
 use quad_ilc_core::mission::Phase;
 use quad_ilc_core::msg::{Correction, Event, LearnerStatus, SetpointSample};
 use quad_ilc_recorder::{Recorded, RecordingSummary};
@@ -58,46 +58,52 @@ pub struct Summary<'a> {
     pub outcome: Option<String>,
 }
 
-/// What identifies the maneuver of a run: the design parameters of the
-/// figure-eight (`[maneuver]`) and its nominal period T.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+/// What identifies the maneuver of a run: the keys of `[maneuver]`, its
+/// identity ([`ManeuverParams::identity`]) and its nominal period T.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct ManeuverIdentity {
-    /// Design parameters, the keys of `[maneuver]`.
+    /// The keys of `[maneuver]` (its `period_s`, if given, is the one below).
     #[serde(flatten)]
-    pub params: FigureEightParams,
+    pub params: ManeuverParams,
     /// Nominal period T at λ = 1, s (absent if the design failed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub period_s: Option<f64>,
+    /// [`ManeuverParams::identity`] (absent in summaries of earlier versions).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub id: String,
 }
 
 impl ManeuverIdentity {
     /// The identity of the maneuver designed from `params`.
-    pub fn of(params: &FigureEightParams) -> Self {
+    pub fn of(params: &ManeuverParams) -> Self {
+        let period_s = Maneuver::design(params)
+            .ok()
+            .map(|m| m.period())
+            .or(params.period_s);
         Self {
-            params: *params,
-            period_s: FigureEight::design(params).ok().map(|m| m.period()),
+            params: ManeuverParams {
+                period_s: None,
+                ..params.clone()
+            },
+            period_s,
+            id: params.identity(),
         }
     }
 
-    /// True if both are the same maneuver (the same design parameters).
+    /// True if both are the same maneuver (the same identity, or for older
+    /// summaries the same keys).
     pub fn same_as(&self, other: &Self) -> bool {
-        self.params == other.params
+        if !self.id.is_empty() && !other.id.is_empty() {
+            self.id == other.id
+        } else {
+            self.params == other.params
+        }
     }
 }
 
 impl std::fmt::Display for ManeuverIdentity {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let p = &self.params;
-        write!(
-            f,
-            "L {} m, Rs {} m, a_max {} m/s², a_min {} m/s², ω_max {} °/s, z {} m",
-            p.length_m,
-            p.radius_m,
-            p.thrust_max_mps2,
-            p.thrust_min_mps2,
-            p.rate_max_dps,
-            p.height_m
-        )?;
+        write!(f, "{}", self.params.describe())?;
         if let Some(t) = self.period_s {
             write!(f, " (T {t:.3} s)")?;
         }
@@ -299,7 +305,7 @@ pub fn final_correction(
     collector: &Collector,
     start: Option<&Correction>,
     cfg: &Config,
-    maneuver: &FigureEight,
+    maneuver: &Maneuver,
 ) -> Correction {
     if let Some(c) = collector.last_correction.or(start.copied()) {
         return c;
@@ -322,7 +328,7 @@ pub fn write_outputs(
     collector: &Collector,
     start: Option<&Correction>,
 ) -> anyhow::Result<Vec<PathBuf>> {
-    let maneuver = FigureEight::design(&info.cfg.maneuver).context("maneuver")?;
+    let maneuver = Maneuver::design(&info.cfg.maneuver).context("maneuver")?;
     let mut written = Vec::new();
     let correction = final_correction(collector, start, info.cfg, &maneuver);
     let path = out.join(corrections::FILE);

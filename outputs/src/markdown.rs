@@ -4,7 +4,7 @@ use crate::{Collector, RunInfo};
 use quad_ilc_core::config::ScheduleKind;
 use quad_ilc_core::dynamics::PlantModel;
 use quad_ilc_core::learning::{IterationRecord, StepSize};
-use quad_ilc_core::maneuver::FigureEight;
+use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::msg::Correction;
 use quad_ilc_recorder::max_norm;
 use std::fmt::Write as _;
@@ -87,7 +87,7 @@ fn rel(path: &Path, out: &Path) -> String {
 pub fn report(
     info: &RunInfo<'_>,
     c: &Collector,
-    maneuver: &FigureEight,
+    maneuver: &Maneuver,
     correction: &Correction,
     figures: &[PathBuf],
     out: &Path,
@@ -128,6 +128,20 @@ pub fn report(
         cfg.plant.seed,
         cfg.experiment.control_rate_hz,
     );
+    let summary = maneuver.summary();
+    let f = maneuver.feasibility();
+    let _ = writeln!(
+        s,
+        "- maneuver: {} — T = {t:.3} s at λ = 1, {:.2} m long, mean speed {:.2} m/s, top speed {:.2} m/s; needs thrust {:.2}–{:.2} m/s² and up to {:.0} °/s; identity `{}`",
+        maneuver.params().describe(),
+        summary.path_length_m,
+        summary.mean_speed_mps,
+        summary.max_speed_mps,
+        f.min_thrust.value,
+        f.max_thrust.value,
+        f.max_rate.value,
+        maneuver.identity()
+    );
     if let Some(p) = info.start_file {
         let _ = writeln!(
             s,
@@ -138,6 +152,13 @@ pub fn report(
     let _ = writeln!(s);
 
     let _ = writeln!(s, "## This run beside the paper (Section VI)\n");
+    if maneuver.as_figure_eight().is_none() {
+        let _ = writeln!(
+            s,
+            "The paper's numbers are those of its figure-eight; this run flies a {}.\n",
+            maneuver.kind().name()
+        );
+    }
     let _ = writeln!(s, "| quantity | this run | paper |\n|---|---|---|");
     let _ = writeln!(
         s,

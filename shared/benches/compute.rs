@@ -21,7 +21,7 @@ use quad_ilc_core::dynamics::{Plant, PlantConfig};
 use quad_ilc_core::experiment::{run_in_process, NoMonitor};
 use quad_ilc_core::fourier::{decompose, Spectrum};
 use quad_ilc_core::learning::update;
-use quad_ilc_core::maneuver::{FigureEight, FigureEightParams};
+use quad_ilc_core::maneuver::{Maneuver, FigureEightParams};
 use quad_ilc_core::math::{Mat3, Quat, Vec3, GRAVITY};
 use quad_ilc_core::msg::{Command, Header, MocapSample};
 use quad_ilc_core::observer::{Observer, ObserverConfig};
@@ -82,7 +82,7 @@ fn observer_update(c: &mut Criterion) {
 fn learner_update(c: &mut Criterion) {
     let cfg = Config::default();
     let axes = cfg.controller.axes();
-    let period = FigureEight::design(&FigureEightParams::default())
+    let period = Maneuver::figure_eight(&FigureEightParams::default())
         .expect("paper maneuver")
         .period()
         / cfg.experiment.lambda;

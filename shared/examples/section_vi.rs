@@ -17,7 +17,7 @@
 use quad_ilc_core::config::Config;
 use quad_ilc_core::experiment::{run_in_process, Monitor, TickRecord};
 use quad_ilc_core::learning::IterationRecord;
-use quad_ilc_core::maneuver::FigureEight;
+use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::msg::Event;
 use std::process::ExitCode;
 
@@ -42,7 +42,7 @@ impl Monitor for ThrustLog {
 /// The largest thrust and body rate the nominal maneuver needs on this vehicle
 /// (drag and thrust gain included, no feedback), per λ of the schedule.
 fn print_needs(cfg: &Config) {
-    let Ok(m) = FigureEight::design(&cfg.maneuver) else {
+    let Ok(m) = Maneuver::design(&cfg.maneuver) else {
         return;
     };
     for level in cfg.experiment.schedule().levels {
@@ -128,7 +128,17 @@ fn main() -> ExitCode {
             };
             set(&mut table, k.trim(), value["v"].clone());
         }
-        let cfg = match Config::from_toml(&table.to_string(), file) {
+        // A `kind = "file"` maneuver's samples, relative to the config file.
+        let base = std::path::Path::new(file.as_str())
+            .parent()
+            .map(std::path::Path::to_path_buf)
+            .unwrap_or_default();
+        let read = |name: &str| -> Result<(String, String), String> {
+            let p = base.join(name);
+            let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+            Ok((p.display().to_string(), text))
+        };
+        let cfg = match Config::from_toml_with(&table.to_string(), file, &read) {
             Ok(c) => c,
             Err(e) => {
                 eprintln!("{e}");

@@ -8,7 +8,7 @@ use crate::control::ControllerConfig;
 use crate::dynamics::{PlantConfig, PlantModel};
 use crate::hardware::{MavlinkConfig, NatNetConfig};
 use crate::learning::{LearningConfig, Level, SafetyConfig, Schedule};
-use crate::maneuver::FigureEightParams;
+use crate::maneuver::{Maneuver, ManeuverParams};
 use crate::mission::MissionConfig;
 use crate::mocap::MocapConfig;
 use crate::observer::ObserverConfig;
@@ -317,8 +317,9 @@ impl SchedulingConfig {
 pub struct Config {
     /// Schedule and loop rate.
     pub experiment: ExperimentConfig,
-    /// The figure-eight (Section V-A).
-    pub maneuver: FigureEightParams,
+    /// The maneuver: the paper's figure-eight (Section V-A) by default, or
+    /// another kind (`kind = "circle"`, …; see `maneuver::ManeuverParams`).
+    pub maneuver: ManeuverParams,
     /// The learner.
     pub learning: LearningConfig,
     /// The simulated vehicle: its `profile`'s values, overridden by the keys given.
@@ -351,10 +352,7 @@ impl Config {
     /// volume_min_m`–`volume_max_m` (checked at 2000 points of a period): a
     /// maneuver the vehicle would have to fly outside it is refused here,
     /// not clamped at the wall in flight.
-    fn check_path_in_volume(
-        &self,
-        eight: &crate::maneuver::FigureEight,
-    ) -> Result<(), ConfigError> {
+    fn check_path_in_volume(&self, eight: &Maneuver) -> Result<(), ConfigError> {
         const POINTS: usize = 2000;
         let (lo, hi) = (self.safety.volume_min_m, self.safety.volume_max_m);
         for i in 0..POINTS {
@@ -377,9 +375,24 @@ impl Config {
         Ok(())
     }
 
-    /// Parses TOML text; `origin` names the source in errors.
+    /// Parses TOML text; `origin` names the source in errors. A `kind =
+    /// "file"` maneuver is refused here: it needs [`Config::from_toml_with`].
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| {
+        Self::from_toml_with(text, origin, &|path: &str| {
+            Err(format!("{path}: this caller reads no maneuver files"))
+        })
+    }
+
+    /// Parses TOML text as [`Config::from_toml`], reading the samples of a
+    /// `kind = "file"` maneuver with `read_file`: given the `path` key, it
+    /// returns the path resolved (absolute, so that the configuration the
+    /// run folder keeps still names it) and the file's text, or why not.
+    pub fn from_toml_with(
+        text: &str,
+        origin: &str,
+        read_file: &dyn Fn(&str) -> Result<(String, String), String>,
+    ) -> Result<Self, ConfigError> {
+        let mut cfg: Config = toml::from_str(text).map_err(|e| {
             let at = e.span().map(|s| s.start.min(text.len()));
             let line = at.map(|a| text[..a].lines().count().max(1));
             let mut message = e.message().lines().next().unwrap_or("invalid").to_string();
@@ -396,13 +409,36 @@ impl Config {
                 message,
             }
         })?;
+        cfg.load_maneuver_file(read_file)?;
         cfg.validate()?;
         Ok(cfg)
     }
 
+    /// Reads the samples of a `kind = "file"` maneuver (see
+    /// [`Config::from_toml_with`]); nothing for other kinds or when loaded.
+    pub fn load_maneuver_file(
+        &mut self,
+        read_file: &dyn Fn(&str) -> Result<(String, String), String>,
+    ) -> Result<(), ConfigError> {
+        let Some((path, true)) = self.maneuver.file() else {
+            return Ok(());
+        };
+        let invalid = |reason: String| ConfigError::Invalid {
+            key: "maneuver.path".into(),
+            reason,
+        };
+        if path.is_empty() {
+            return Err(invalid("is required for kind = \"file\"".into()));
+        }
+        let (resolved, text) = read_file(path).map_err(invalid)?;
+        self.maneuver
+            .load_file(resolved, &text)
+            .map_err(|e| invalid(e.to_string().trim_start_matches("path ").to_string()))
+    }
+
     /// Checks every section (the maneuver by designing it).
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let eight = crate::maneuver::FigureEight::design(&self.maneuver).map_err(|e| {
+        let eight = Maneuver::design(&self.maneuver).map_err(|e| {
             ConfigError::Invalid {
                 key: "maneuver".into(),
                 reason: e.to_string(),

@@ -13,7 +13,10 @@
 //! nominal_period_s = 3.286…  # T, s
 //! harmonics = 10             # Fourier order N
 //!
-//! [maneuver]                 # FigureEightParams of the maneuver
+//! maneuver_id = "6c1d…"      # identity of the maneuver (ManeuverParams::identity)
+//!
+//! [maneuver]                 # the [maneuver] section it was learnt on
+//! kind = "figure-eight"
 //! length_m = 4.0
 //! …
 //!
@@ -23,8 +26,9 @@
 //! im = [0.0, 0.0, 0.0]
 //! ```
 //!
-//! A file is refused, with a one-line reason, when it was made for another
-//! maneuver (parameters or period) or another harmonic count; a correction
+//! A file is refused, with a one-line reason naming both maneuvers, when it
+//! was made for another maneuver (another kind, other keys, other samples of a
+//! file maneuver, or another period) or another harmonic count; a correction
 //! learnt at another λ is moved to the run's first λ by eq. (29)
 //! ([`crate::experiment::prepare_start`]).
 //!
@@ -33,7 +37,7 @@
 
 use crate::config::Config;
 use crate::experiment::{check_corrections, prepare_start};
-use crate::maneuver::{FigureEight, FigureEightParams};
+use crate::maneuver::{Maneuver, ManeuverParams};
 use crate::msg::{Correction, MAX_HARMONICS};
 use crate::validate::ConfigError;
 use serde::{Deserialize, Serialize};
@@ -118,8 +122,12 @@ pub struct CorrectionsFile {
     pub nominal_period_s: f64,
     /// Fourier order N.
     pub harmonics: u32,
+    /// Identity of the maneuver it was learnt on ([`ManeuverParams::identity`];
+    /// files of version 1 before it existed: computed from `maneuver`).
+    #[serde(default)]
+    pub maneuver_id: String,
     /// The maneuver it was learnt on.
-    pub maneuver: FigureEightParams,
+    pub maneuver: ManeuverParams,
     /// P̄(kΩ0) for k = 0..=N.
     pub coefficients: Vec<Coefficient>,
     /// `learning.model = "identified"`: the closed loop fitted by the run that
@@ -132,7 +140,7 @@ pub struct CorrectionsFile {
 
 impl CorrectionsFile {
     /// The file for correction `c`, learnt on `maneuver`.
-    pub fn new(c: &Correction, maneuver: &FigureEight) -> Self {
+    pub fn new(c: &Correction, maneuver: &Maneuver) -> Self {
         let n = (c.harmonics as usize).min(MAX_HARMONICS);
         Self {
             format: FORMAT.into(),
@@ -143,7 +151,8 @@ impl CorrectionsFile {
             period_s: c.period_s,
             nominal_period_s: maneuver.period(),
             harmonics: c.harmonics,
-            maneuver: *maneuver.params(),
+            maneuver_id: maneuver.identity().to_string(),
+            maneuver: maneuver.params().clone(),
             coefficients: (0..=n)
                 .map(|k| Coefficient {
                     k: k as u32,
@@ -267,31 +276,24 @@ impl CorrectionsFile {
     pub fn check(
         &self,
         cfg: &Config,
-        maneuver: &FigureEight,
+        maneuver: &Maneuver,
         origin: &str,
     ) -> Result<(), CorrectionsError> {
         let mismatch = |message: String| CorrectionsError::Mismatch {
             path: origin.to_string(),
             message,
         };
-        let (a, b) = (&self.maneuver, maneuver.params());
-        let fields = [
-            ("length_m", a.length_m, b.length_m),
-            ("radius_m", a.radius_m, b.radius_m),
-            ("thrust_max_mps2", a.thrust_max_mps2, b.thrust_max_mps2),
-            ("thrust_min_mps2", a.thrust_min_mps2, b.thrust_min_mps2),
-            ("rate_max_dps", a.rate_max_dps, b.rate_max_dps),
-            ("height_m", a.height_m, b.height_m),
-        ];
-        let differ: Vec<String> = fields
-            .iter()
-            .filter(|(_, x, y)| x != y)
-            .map(|(k, x, y)| format!("maneuver.{k} = {x} (this experiment: {y})"))
-            .collect();
-        if !differ.is_empty() {
+        let theirs = if self.maneuver_id.is_empty() {
+            self.maneuver.identity()
+        } else {
+            self.maneuver_id.clone()
+        };
+        if theirs != maneuver.identity() {
             return Err(mismatch(format!(
-                "made for another maneuver: {}",
-                differ.join(", ")
+                "made for another maneuver: the file's is {} [{theirs}], this experiment flies {} [{}]",
+                self.maneuver.describe(),
+                maneuver.params().describe(),
+                maneuver.identity()
             )));
         }
         check_corrections(cfg, maneuver, &self.correction()).map_err(|e| {
@@ -310,7 +312,7 @@ impl CorrectionsFile {
     pub fn start_for(
         &self,
         cfg: &Config,
-        maneuver: &FigureEight,
+        maneuver: &Maneuver,
         origin: &str,
     ) -> Result<Correction, CorrectionsError> {
         self.check(cfg, maneuver, origin)?;
@@ -326,7 +328,7 @@ mod tests {
     use super::*;
     use crate::learning::correction_sample;
 
-    fn sample(cfg: &Config, maneuver: &FigureEight) -> Correction {
+    fn sample(cfg: &Config, maneuver: &Maneuver) -> Correction {
         let mut s = crate::fourier::Spectrum::zeros(cfg.learning.harmonics);
         s.coefficients[1][0] = crate::math::Complex::new(0.1 / 3.0, -0.25);
         s.coefficients[3][2] = crate::math::Complex::new(1e-9 / 7.0, 0.0);
@@ -336,7 +338,7 @@ mod tests {
     #[test]
     fn a_saved_file_reads_back_exactly_and_fits_its_experiment() {
         let cfg = Config::default();
-        let maneuver = FigureEight::design(&cfg.maneuver).unwrap();
+        let maneuver = Maneuver::design(&cfg.maneuver).unwrap();
         let c = sample(&cfg, &maneuver);
         let file = CorrectionsFile::new(&c, &maneuver);
         let path = "c.toml";
@@ -352,7 +354,7 @@ mod tests {
     #[test]
     fn a_fitted_model_reads_back_exactly_and_a_broken_one_is_refused() {
         let cfg = Config::default();
-        let maneuver = FigureEight::design(&cfg.maneuver).unwrap();
+        let maneuver = Maneuver::design(&cfg.maneuver).unwrap();
         let axis = |d: f64| crate::learning::FittedAxis {
             tau_s: 0.31 + d,
             zeta: 0.8,
@@ -389,7 +391,7 @@ mod tests {
     #[test]
     fn another_harmonic_count_or_maneuver_is_refused_in_one_line() {
         let cfg = Config::default();
-        let maneuver = FigureEight::design(&cfg.maneuver).unwrap();
+        let maneuver = Maneuver::design(&cfg.maneuver).unwrap();
         let file = CorrectionsFile::new(&sample(&cfg, &maneuver), &maneuver);
         let path = "run/corrections.toml";
 
@@ -403,13 +405,24 @@ mod tests {
         assert!(!e.contains('\n'));
 
         let mut longer = cfg.clone();
-        longer.maneuver.length_m = 5.0;
-        let m2 = FigureEight::design(&longer.maneuver).unwrap();
+        if let crate::maneuver::Shape::FigureEight(e) = &mut longer.maneuver.shape {
+            e.length_m = 5.0;
+        }
+        let m2 = Maneuver::design(&longer.maneuver).unwrap();
         let e = file.check(&longer, &m2, path).unwrap_err().to_string();
+        assert!(e.contains("made for another maneuver"), "{e}");
+        assert!(e.contains("length_m = 4.0") && e.contains("length_m = 5.0"), "{e}");
+
+        // Another kind altogether: both are named.
+        let mut circle = cfg.clone();
+        circle.maneuver = ManeuverParams::default_of(crate::maneuver::ManeuverKind::Circle);
+        let m3 = Maneuver::design(&circle.maneuver).unwrap();
+        let e = file.check(&circle, &m3, path).unwrap_err().to_string();
         assert!(
-            e.contains("maneuver.length_m = 4 (this experiment: 5)"),
+            e.contains("the file's is figure-eight (") && e.contains("this experiment flies circle ("),
             "{e}"
         );
+        assert!(!e.contains('\n'));
     }
 
     #[test]

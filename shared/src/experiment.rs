@@ -16,7 +16,7 @@ use crate::config::Config;
 use crate::control::{ControlOutput, ControllerConfig, PositionController};
 use crate::dynamics::{Plant, PlantModel};
 use crate::learning::{spectrum_of, IterationRecord, Learner};
-use crate::maneuver::{FigureEight, ManeuverError};
+use crate::maneuver::{Maneuver, ManeuverError};
 use crate::math::Mat3;
 use crate::math::{Vec3, GRAVITY};
 use crate::mission::warp::RampCheck;
@@ -110,7 +110,7 @@ impl Default for VehicleReport {
 impl ControllerStage {
     /// The controller for `cfg`, flying the mission of `maneuver` at the first λ
     /// of the schedule; the vehicle is on the ground in preflight.
-    pub fn new(cfg: &Config, maneuver: FigureEight) -> Result<Self, ExperimentError> {
+    pub fn new(cfg: &Config, maneuver: Maneuver) -> Result<Self, ExperimentError> {
         let schedule = cfg.experiment.schedule();
         let nominal_period = maneuver.period();
         let mission = Mission::new(
@@ -492,7 +492,7 @@ pub struct RunOutput {
 
 /// The vehicle's start: on the floor ([`crate::dynamics::GROUND_Z`]) below the
 /// maneuver's start point p*(0), landed.
-pub fn initial_position(maneuver: &FigureEight) -> Vec3 {
+pub fn initial_position(maneuver: &Maneuver) -> Vec3 {
     let p = maneuver.sample(0.0).position;
     Vec3::new(p.x, p.y, crate::dynamics::GROUND_Z)
 }
@@ -532,7 +532,7 @@ pub fn run_in_process_with(
     monitor: &mut dyn Monitor,
 ) -> Result<RunOutput, ExperimentError> {
     cfg.validate()?;
-    let maneuver = FigureEight::design(&cfg.maneuver)?;
+    let maneuver = Maneuver::design(&cfg.maneuver)?;
     let rate = cfg.experiment.control_rate_hz;
     let dt = 1.0 / rate;
     let axes = cfg.controller.axes();
@@ -631,7 +631,7 @@ pub fn run_in_process_with(
 /// Checks a loaded correction and moves it by (29) to the schedule's first λ.
 pub fn prepare_start(
     cfg: &Config,
-    maneuver: &FigureEight,
+    maneuver: &Maneuver,
     c: &Correction,
 ) -> Result<Correction, ExperimentError> {
     check_corrections(cfg, maneuver, c)?;
@@ -651,7 +651,7 @@ pub fn prepare_start(
 /// Refuses a corrections sample made for another maneuver period or harmonic count.
 pub fn check_corrections(
     cfg: &Config,
-    maneuver: &FigureEight,
+    maneuver: &Maneuver,
     c: &Correction,
 ) -> Result<(), ExperimentError> {
     if c.harmonics as usize != cfg.learning.harmonics {
@@ -678,7 +678,7 @@ mod tests {
     #[test]
     fn latency_compensation_predicts_with_the_commands_in_flight() {
         let cfg = Config::from_toml("[controller]\nlatency_compensation_s = 0.02\n", "t").unwrap();
-        let eight = FigureEight::design(&cfg.maneuver).unwrap();
+        let eight = Maneuver::design(&cfg.maneuver).unwrap();
         let mut stage = ControllerStage::new(&cfg, eight).unwrap();
         // Four commands 5 ms apart, sent at 0.98–0.995 s: they act over 1.0–1.02 s.
         let t = 1.0;

@@ -16,7 +16,7 @@
 use crate::dynamics::AxisDynamics;
 use crate::fourier::{decompose, Spectrum};
 use crate::identification::{IdentificationConfig, Identifier};
-use crate::maneuver::FigureEight;
+use crate::maneuver::Maneuver;
 use crate::math::{Complex, Vec3};
 use crate::msg::Event;
 use crate::msg::{
@@ -307,7 +307,7 @@ impl SafetyConfig {
     }
 
     /// True if the set point `nominal + correction` stays within the bounds over a period.
-    fn admits(&self, correction: &Spectrum, maneuver: &FigureEight, lambda: f64) -> bool {
+    fn admits(&self, correction: &Spectrum, maneuver: &Maneuver, lambda: f64) -> bool {
         let period = maneuver.period() / lambda;
         let omega0 = 2.0 * PI / period;
         const SAMPLES: usize = 256;
@@ -528,7 +528,7 @@ pub struct Learner {
     missing: u32,
     finished: bool,
     seq: u64,
-    safety: Option<(SafetyConfig, FigureEight)>,
+    safety: Option<(SafetyConfig, Maneuver)>,
     /// Factor on γ after rollbacks at the current λ (1 after each change of λ).
     step_scale: f64,
     /// The corrections flown at the current λ and their largest coefficient
@@ -551,7 +551,7 @@ pub struct Learner {
 
 impl Learner {
     /// Enables the divergence guard and the bounds of `safety` for `maneuver`.
-    pub fn with_safety(mut self, safety: SafetyConfig, maneuver: FigureEight) -> Self {
+    pub fn with_safety(mut self, safety: SafetyConfig, maneuver: Maneuver) -> Self {
         self.safety = Some((safety, maneuver));
         self
     }
@@ -1221,7 +1221,7 @@ mod tests {
     }
 
     fn guarded(levels: &[(f64, u32)], step: f64) -> (Learner, f64) {
-        let eight = FigureEight::design(&Default::default()).expect("default design");
+        let eight = Maneuver::design(&Default::default()).expect("default design");
         let period = eight.period();
         let cfg = LearningConfig {
             harmonics: 3,
@@ -1317,7 +1317,7 @@ mod tests {
     #[test]
     fn hold_z_withholds_only_the_z_update_under_thrust_saturation() {
         let run = |rule: SaturationRule| {
-            let eight = FigureEight::design(&Default::default()).expect("default design");
+            let eight = Maneuver::design(&Default::default()).expect("default design");
             let period = eight.period();
             let cfg = LearningConfig {
                 harmonics: 3,

@@ -507,8 +507,8 @@ mod maneuver {
             );
             assert!((s.period_s - 2.0 * (e.circle_time() + e.spline_time())).abs() < 1e-12);
             assert!((s.mean_speed_mps - length / s.period_s).abs() < 1e-6 * s.mean_speed_mps);
-            assert_eq!(s.circle_time_s, e.circle_time());
-            assert_eq!(s.spline_time_s, e.spline_time());
+            assert_eq!(s.circle_time_s, Some(e.circle_time()));
+            assert_eq!(s.spline_time_s, Some(e.spline_time()));
             assert_eq!(e.params(), p);
         }
     }

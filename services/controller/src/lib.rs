@@ -13,7 +13,7 @@
 use anyhow::Context;
 use quad_ilc_core::config::ClockMode;
 use quad_ilc_core::experiment::{ControllerStage, VehicleReport};
-use quad_ilc_core::maneuver::FigureEight;
+use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::mission::{OperatorCommand, Phase, PreflightChecks};
 use quad_ilc_core::msg::{
     Correction, Header, LearnerStatus, MissionStatus, OperatorRequest, VehicleLink,
@@ -50,7 +50,7 @@ fn drain_corrections(
 pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<()> {
     let cfg = &kit.cfg;
     let clock = kit.clock();
-    let maneuver = FigureEight::design(&cfg.maneuver)?;
+    let maneuver = Maneuver::design(&cfg.maneuver)?;
     let mut stage = ControllerStage::new(cfg, maneuver.clone())?;
     if let Some(path) = corrections_file {
         let start = quad_ilc_kit::corrections::load_start(path, cfg, &maneuver)?.1;

@@ -3,7 +3,7 @@
 use quad_ilc_core::config::Config;
 use quad_ilc_core::corrections::{CorrectionsError, CorrectionsFile};
 use quad_ilc_core::learning::FittedAxis;
-use quad_ilc_core::maneuver::FigureEight;
+use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::msg::Correction;
 use quad_ilc_core::validate::ConfigError;
 use std::path::Path;
@@ -33,7 +33,7 @@ pub fn save(file: &CorrectionsFile, path: &Path) -> Result<(), CorrectionsError>
 pub fn start_from(
     path: Option<&Path>,
     cfg: &Config,
-    maneuver: &FigureEight,
+    maneuver: &Maneuver,
 ) -> Result<Option<Correction>, ConfigError> {
     path.map(|p| load_start(p, cfg, maneuver).map(|(_, start)| start))
         .transpose()
@@ -53,7 +53,7 @@ pub fn load_model(path: &Path) -> Result<Option<[FittedAxis; 3]>, ConfigError> {
 pub fn load_start(
     path: &Path,
     cfg: &Config,
-    maneuver: &FigureEight,
+    maneuver: &Maneuver,
 ) -> Result<(Correction, Correction), ConfigError> {
     load(path)
         .and_then(|f| {

@@ -13,11 +13,11 @@
 #![warn(missing_docs)]
 
 use anyhow::Context;
-use quad_ilc_core::config::{ClockMode, Config};
+use quad_ilc_core::config::{ClockMode, Config, ConfigError};
 use quad_ilc_transport::{
     Message, Publisher, Reactor, StopHandle, Subscriber, Topic, TopicOptions, Transport, Waiter,
 };
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -146,7 +146,7 @@ pub fn load_config(args: &CommonArgs) -> anyhow::Result<Config> {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("cannot read config {}", path.display()))?;
-            Config::from_toml(&text, &path.display().to_string())?
+            config_from_text(&text, path)?
         }
         None => Config::default(),
     };
@@ -154,6 +154,34 @@ pub fn load_config(args: &CommonArgs) -> anyhow::Result<Config> {
         cfg.launch.clock = clock;
     }
     Ok(cfg)
+}
+
+/// Parses the configuration text of the file `path`: a `kind = "file"`
+/// maneuver's samples are read from its `path` key, relative to the
+/// configuration file's folder (and kept as an absolute path).
+pub fn config_from_text(text: &str, path: &Path) -> Result<Config, ConfigError> {
+    let base = path
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    Config::from_toml_with(text, &path.display().to_string(), &|name| {
+        read_maneuver_file(&base, name)
+    })
+}
+
+/// Reads the samples file `name` of a `kind = "file"` maneuver, relative to
+/// `base`: its absolute path and its text (at most 64 MiB), or why not.
+pub fn read_maneuver_file(base: &Path, name: &str) -> Result<(String, String), String> {
+    const LIMIT: u64 = 64 << 20;
+    let p = base.join(name);
+    let abs = std::path::absolute(&p).unwrap_or(p);
+    let shown = abs.display().to_string();
+    let meta = std::fs::metadata(&abs).map_err(|e| format!("cannot read {shown}: {e}"))?;
+    if !meta.is_file() || meta.len() > LIMIT {
+        return Err(format!("{shown} is not a samples file of at most 64 MiB"));
+    }
+    let text = std::fs::read_to_string(&abs).map_err(|e| format!("cannot read {shown}: {e}"))?;
+    Ok((shown, text))
 }
 
 /// Logs to stderr; `RUST_LOG` selects the level (default `info`).

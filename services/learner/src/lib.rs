@@ -6,7 +6,7 @@
 //! correction before it). It runs beside the control loop and never blocks it.
 
 use quad_ilc_core::learning::{max_norm, Learner};
-use quad_ilc_core::maneuver::FigureEight;
+use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::msg::{Event, SetpointSample};
 use quad_ilc_kit::{side_pacer, topics, ServiceKit};
 use quad_ilc_transport::{mono_ns, Subscriber};
@@ -24,7 +24,7 @@ fn drain(learner: &mut Learner, setpoints: &Subscriber<SetpointSample>) -> anyho
 /// `corrections_file` (a run's corrections.toml) if given.
 pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<()> {
     let cfg = &kit.cfg;
-    let maneuver = FigureEight::design(&cfg.maneuver)?;
+    let maneuver = Maneuver::design(&cfg.maneuver)?;
     let mut learner = Learner::new(
         cfg.learning.clone(),
         cfg.experiment.schedule(),

@@ -13,7 +13,7 @@ use quad_ilc_core::config::ClockMode;
 use quad_ilc_core::control::PositionController;
 use quad_ilc_core::dynamics::Plant;
 use quad_ilc_core::experiment::{initial_position, tick_time};
-use quad_ilc_core::maneuver::FigureEight;
+use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::math::Vec3;
 use quad_ilc_core::msg::{self, Command, VehicleState};
 use quad_ilc_kit::{secs, topics, ServiceKit};
@@ -62,7 +62,7 @@ impl Default for Options {
 pub fn run(kit: &ServiceKit, opts: &Options) -> anyhow::Result<()> {
     let cfg = &kit.cfg;
     let clock = kit.clock();
-    let maneuver = FigureEight::design(&cfg.maneuver).context("maneuver")?;
+    let maneuver = Maneuver::design(&cfg.maneuver).context("maneuver")?;
     let rate = cfg.experiment.control_rate_hz;
     let dt = 1.0 / rate;
     let mut plant = Plant::landed(

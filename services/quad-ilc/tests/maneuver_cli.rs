@@ -1,6 +1,6 @@
 //! The `quad-ilc maneuver` command line contract.
 
-use quad_ilc_core::maneuver::{FigureEight, FigureEightParams};
+use quad_ilc_core::maneuver::{Maneuver, FigureEightParams};
 use std::process::{Command, Output};
 
 fn quad_ilc(args: &[&str]) -> Output {
@@ -25,7 +25,7 @@ fn maneuver_json_has_the_paper_numbers() {
     let obj = json.as_object().expect("an object");
     // The same keys, in the same order, as the library's summary (whose key
     // list its own unit test pins).
-    let design = FigureEight::design(&FigureEightParams::default()).expect("default design");
+    let design = Maneuver::figure_eight(&FigureEightParams::default()).expect("default design");
     let library = serde_json::to_value(design.summary()).expect("summary serialises");
     let keys: Vec<&String> = obj.keys().collect();
     let expected: Vec<&String> = library.as_object().expect("an object").keys().collect();

@@ -29,7 +29,7 @@ pub use quad_ilc_core::learning::max_norm;
 
 use quad_ilc_core::config::Config;
 use quad_ilc_core::experiment::{Monitor, TickRecord};
-use quad_ilc_core::maneuver::FigureEight;
+use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::msg::{
     Command, Correction, Header, LearnerStatus, MocapSample, SetpointSample, StateEstimate,
     VehicleState,
@@ -203,7 +203,7 @@ pub struct RecordingMeta {
 impl RecordingMeta {
     /// The metadata of a run of `cfg`.
     pub fn for_config(cfg: &Config) -> Result<Self, RecordError> {
-        let maneuver = FigureEight::design(&cfg.maneuver)
+        let maneuver = Maneuver::design(&cfg.maneuver)
             .map_err(|e| RecordError::Format(format!("maneuver: {e}")))?;
         let period = maneuver.period();
         const POINTS: usize = 400;

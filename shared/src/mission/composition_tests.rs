@@ -11,7 +11,7 @@ use crate::control::PositionController;
 use crate::dynamics::Plant;
 use crate::experiment::{run_in_process, tick_time, NoMonitor};
 use crate::learning::{spectrum_of, Learner};
-use crate::maneuver::FigureEight;
+use crate::maneuver::Maneuver;
 use crate::math::Vec3;
 use crate::mocap::MocapSim;
 use crate::msg::{self, Command, Event, Header, PeriodBoundary, SetpointSample};
@@ -33,7 +33,7 @@ struct Flown {
 /// Flies the whole mission with `cfg`'s schedule; the vehicle starts at rest on
 /// the ground at `ground`.
 fn fly(cfg: &Config, ground: Vec3, abort_at_s: Option<f64>) -> Flown {
-    let maneuver = FigureEight::design(&cfg.maneuver).unwrap();
+    let maneuver = Maneuver::design(&cfg.maneuver).unwrap();
     let rate = cfg.experiment.control_rate_hz;
     let dt = 1.0 / rate;
     let axes = cfg.controller.axes();
@@ -95,7 +95,7 @@ fn fly(cfg: &Config, ground: Vec3, abort_at_s: Option<f64>) -> Flown {
                     .apply_update(t, update, cfg.learning.settle_periods)
                     .unwrap();
                 assert!(
-                    check.is_none_or(|c| c.feasible(&FigureEight::design(&cfg.maneuver).unwrap()))
+                    check.is_none_or(|c| c.feasible(&Maneuver::design(&cfg.maneuver).unwrap()))
                 );
             }
         }
@@ -289,7 +289,7 @@ fn the_readme_ramp_flies_ground_to_ground_as_well_as_the_reference() {
     // learnt correction itself commands up to about 19 m/s² there, above the
     // nominal's 17.65 — as in the reference run, not the mission's doing).
     let [entry, learning, exit] = flown.inputs;
-    let p = &cfg.maneuver;
+    let p = &cfg.maneuver.bounds;
     assert!(
         entry.0 <= p.thrust_max_mps2 && entry.1 <= p.rate_max_dps,
         "{entry:?}"

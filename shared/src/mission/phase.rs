@@ -6,7 +6,7 @@ use super::warp::{design_ramp, warped_sample, RampCheck, Warp};
 use super::{MissionConfig, MissionError};
 use crate::fourier::Spectrum;
 use crate::learning::SafetyConfig;
-use crate::maneuver::{FigureEight, TrajectorySample};
+use crate::maneuver::{Maneuver, TrajectorySample};
 use crate::math::Vec3;
 use crate::msg::{self, StateEstimate};
 use std::fmt;
@@ -486,7 +486,7 @@ fn at_rest(p: Vec3) -> TrajectorySample {
 }
 
 impl Motion {
-    fn sample(&self, t: f64, maneuver: &FigureEight) -> MotionSample {
+    fn sample(&self, t: f64, maneuver: &Maneuver) -> MotionSample {
         match self {
             Motion::Hold(p) => MotionSample {
                 reference: at_rest(*p),
@@ -581,7 +581,7 @@ pub struct Mission {
     cfg: MissionConfig,
     volume_min: [f64; 3],
     volume_max: [f64; 3],
-    maneuver: FigureEight,
+    maneuver: Maneuver,
     period: f64,
     lambda: f64,
     entry: RateRamp,
@@ -615,7 +615,7 @@ impl Mission {
     pub fn new(
         cfg: MissionConfig,
         safety: &SafetyConfig,
-        maneuver: FigureEight,
+        maneuver: Maneuver,
         lambda: f64,
         correction: Option<Spectrum>,
     ) -> Result<Self, MissionError> {

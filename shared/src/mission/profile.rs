@@ -6,7 +6,7 @@
 //! its integral `x(τ) = x0 + ∫ r`. Matching `ṙ` and `r̈` makes the integral's
 //! second and third derivatives continuous where ramps join: a position set
 //! point built from them has continuous acceleration and jerk, so the thrust
-//! and body rates it asks for (by flatness, `maneuver::FigureEight::inputs`) are
+//! and body rates it asks for (by flatness, `maneuver::Maneuver::inputs`) are
 //! continuous too.
 //!
 //! A [`SmoothMove`] is a rest-to-rest move over a distance with a speed and an

@@ -8,15 +8,15 @@
 use super::*;
 use crate::fourier::Spectrum;
 use crate::learning::SafetyConfig;
-use crate::maneuver::{FigureEight, FigureEightParams};
+use crate::maneuver::{Maneuver, FigureEightParams};
 use crate::math::{Complex, Vec3};
 
 const RATE_HZ: f64 = 200.0;
 /// Bound of the issue on the set point's second difference over a tick / dt².
 const STEP_BOUND_MPS2: f64 = 400.0;
 
-fn eight() -> FigureEight {
-    FigureEight::design(&FigureEightParams::default()).unwrap()
+fn eight() -> Maneuver {
+    Maneuver::figure_eight(&FigureEightParams::default()).unwrap()
 }
 
 /// A correction of a plausible shape: harmonics falling off as 1/k².
@@ -419,7 +419,7 @@ fn entry_ramps_into_the_maneuver_at_a_period_boundary_within_the_input_bounds() 
     assert!((c[1] - 1.0).abs() < 1e-12 && c[2].abs() < 1e-12);
     // ṡ rises monotonically from 0 to λ, the correction fades in with it.
     let e8 = eight();
-    let bounds = e8.params();
+    let bounds = e8.bounds();
     let mut last = -1.0;
     for o in &f.outs[from..f.outs.len() - 1] {
         let c = o.clock.unwrap();
@@ -612,7 +612,7 @@ fn set_point_is_smooth_through_takeoff_entry_a_switch_a_speed_change_and_exit() 
     );
     // Exit: ṡ falls to 0, the correction fades out, (3)–(4) hold along it.
     let e8 = eight();
-    let p = e8.params();
+    let p = e8.bounds();
     let exits: Vec<_> = f.outs.iter().filter(|o| o.phase == Phase::Exit).collect();
     assert!(!exits.is_empty());
     for o in &exits {

@@ -21,7 +21,7 @@
 //! # Feasibility
 //!
 //! Along a ramp the thrust `|p̈ + g e3|` and the rotation rate of the thrust
-//! direction (see [`FigureEight::inputs`]) are sampled at least every
+//! direction (see [`Maneuver::inputs`]) are sampled at least every
 //! millisecond (and at 500 points) and compared with the maneuver's own bounds
 //! (3)–(4); `ṡ` must not become negative. [`design_ramp`] starts from the
 //! shortest duration allowed and lengthens the ramp in steps of 2 % until it is
@@ -35,7 +35,7 @@
 
 use super::profile::{Jet, RateRamp};
 use super::MissionError;
-use crate::maneuver::{FigureEight, TrajectorySample};
+use crate::maneuver::{Maneuver, TrajectorySample};
 use crate::math::Vec3;
 
 /// Relative tolerance on the input bounds along a ramp (module doc).
@@ -100,7 +100,7 @@ pub fn compose(q: [Vec3; 4], s: &Jet) -> [Vec3; 4] {
 }
 
 /// The nominal set point `p*(s(t))` and its derivatives for clock state `s`.
-pub fn warped_sample(maneuver: &FigureEight, s: &Jet) -> TrajectorySample {
+pub fn warped_sample(maneuver: &Maneuver, s: &Jet) -> TrajectorySample {
     let q = maneuver.sample(s[0]);
     let [position, velocity, acceleration, jerk] =
         compose([q.position, q.velocity, q.acceleration, q.jerk], s);
@@ -131,8 +131,8 @@ pub struct RampCheck {
 
 impl RampCheck {
     /// True if the ramp keeps the maneuver's bounds (3)–(4) and never runs backwards.
-    pub fn feasible(&self, maneuver: &FigureEight) -> bool {
-        let p = maneuver.params();
+    pub fn feasible(&self, maneuver: &Maneuver) -> bool {
+        let p = maneuver.bounds();
         self.max_thrust_mps2 <= p.thrust_max_mps2 * (1.0 + RAMP_TOLERANCE)
             && self.min_thrust_mps2 >= p.thrust_min_mps2 * (1.0 - RAMP_TOLERANCE)
             && self.max_rate_dps <= p.rate_max_dps * (1.0 + RAMP_TOLERANCE)
@@ -141,7 +141,7 @@ impl RampCheck {
 }
 
 /// Samples the inputs along `ramp` (module doc).
-pub fn check_ramp(maneuver: &FigureEight, ramp: &RateRamp) -> RampCheck {
+pub fn check_ramp(maneuver: &Maneuver, ramp: &RateRamp) -> RampCheck {
     let d = ramp.end();
     let n = ((d / CHECK_SPACING_S).ceil() as usize).max(CHECK_MIN_SAMPLES);
     let mut out = RampCheck {
@@ -167,7 +167,7 @@ pub fn check_ramp(maneuver: &FigureEight, ramp: &RateRamp) -> RampCheck {
 /// time `t0` to the constant rate `target`, between `min_duration_s` and
 /// `max_duration_s` (module doc). `what` names the ramp in the error.
 pub fn design_ramp(
-    maneuver: &FigureEight,
+    maneuver: &Maneuver,
     what: &'static str,
     t0: f64,
     from: [f64; 4],
@@ -209,8 +209,8 @@ mod tests {
     use super::*;
     use crate::maneuver::FigureEightParams;
 
-    fn eight() -> FigureEight {
-        FigureEight::design(&FigureEightParams::default()).unwrap()
+    fn eight() -> Maneuver {
+        Maneuver::figure_eight(&FigureEightParams::default()).unwrap()
     }
 
     #[test]
@@ -254,7 +254,7 @@ mod tests {
         let (warp, check) = design_ramp(&e, "entry", 0.0, [0.0; 4], 1.0, 2.0, 20.0).unwrap();
         assert!(check.feasible(&e));
         // An independent check of the bounds along the chosen ramp.
-        let p = e.params();
+        let p = e.bounds();
         for i in 0..=4000 {
             let t = warp.end_time() * i as f64 / 4000.0;
             let (thrust, rate) = e.inputs(&warped_sample(&e, &warp.clock(t)));

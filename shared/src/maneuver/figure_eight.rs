@@ -76,6 +76,7 @@
 //! assert!((thrust - 17.65).abs() < 1e-9);
 //! ```
 
+use super::{ManeuverError, ManeuverSummary, TrajectorySample};
 use crate::math::{Vec3, GRAVITY};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -83,7 +84,7 @@ use std::f64::consts::PI;
 /// Relative tolerance when comparing the inputs with their bounds. The thrust
 /// sits exactly at `a_max` at the spline junctions; without a tolerance the search
 /// would depend on rounding.
-const BOUND_TOLERANCE: f64 = 1e-9;
+pub(super) const BOUND_TOLERANCE: f64 = 1e-9;
 /// Relative step between candidate spline durations in the upward scan.
 const SCAN_RATIO: f64 = 1.002;
 /// The scan gives up at this multiple of the lower bound on the spline duration.
@@ -135,130 +136,6 @@ impl Default for FigureEightParams {
     }
 }
 
-/// Position and first three derivatives at one time.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TrajectorySample {
-    /// Position, m.
-    pub position: Vec3,
-    /// Velocity, m/s.
-    pub velocity: Vec3,
-    /// Acceleration, m/s².
-    pub acceleration: Vec3,
-    /// Jerk, m/s³.
-    pub jerk: Vec3,
-}
-
-/// Why a figure-eight could not be designed. The message is one line and names the
-/// offending parameter by its configuration name (the field of
-/// [`FigureEightParams`]).
-#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
-pub enum ManeuverError {
-    /// A parameter is NaN or infinite.
-    #[error("{name} must be a finite number (got {value})")]
-    NotFinite {
-        /// The parameter's name.
-        name: &'static str,
-        /// The value given.
-        value: f64,
-    },
-    /// A parameter that must be positive is zero or negative.
-    #[error("{name} must be positive (got {value})")]
-    NotPositive {
-        /// The parameter's name.
-        name: &'static str,
-        /// The value given.
-        value: f64,
-    },
-    /// `thrust_max_mps2` does not exceed gravity, so the vehicle cannot even hover
-    /// and turn.
-    #[error("thrust_max_mps2 must exceed g = {g} m/s² (got {value})", g = GRAVITY)]
-    ThrustMaxBelowGravity {
-        /// The value given, m/s².
-        value: f64,
-    },
-    /// `thrust_min_mps2` is negative.
-    #[error("thrust_min_mps2 must not be negative (got {value})")]
-    ThrustMinNegative {
-        /// The value given, m/s².
-        value: f64,
-    },
-    /// `thrust_min_mps2` is not below `thrust_max_mps2`.
-    #[error("thrust_min_mps2 must be below thrust_max_mps2 = {thrust_max} (got {value})")]
-    ThrustMinNotBelowMax {
-        /// The value given, m/s².
-        value: f64,
-        /// `thrust_max_mps2`, m/s².
-        thrust_max: f64,
-    },
-    /// The speed on the semicircles that the rate bound allows needs less thrust
-    /// than `thrust_min_mps2`.
-    #[error(
-        "no semicircle speed satisfies thrust_min_mps2 = {thrust_min} together with \
-         rate_max_dps = {rate_max_dps}"
-    )]
-    NoCircleSpeed {
-        /// `thrust_min_mps2`, m/s².
-        thrust_min: f64,
-        /// `rate_max_dps`, °/s.
-        rate_max_dps: f64,
-    },
-    /// No spline duration in the searched range satisfies one bound (the one never
-    /// met by any candidate duration).
-    #[error(
-        "no spline duration satisfies {name} = {value} (searched {from_s:.3} s to {to_s:.3} s)"
-    )]
-    NoSplineDuration {
-        /// The parameter whose bound no candidate met.
-        name: &'static str,
-        /// Its value.
-        value: f64,
-        /// Shortest duration searched, s.
-        from_s: f64,
-        /// Longest duration searched, s.
-        to_s: f64,
-    },
-    /// Each bound is met by some spline duration in the searched range, but none
-    /// meets all of them at once.
-    #[error(
-        "no spline duration satisfies rate_max_dps = {rate_max_dps}, thrust_max_mps2 = \
-         {thrust_max} and thrust_min_mps2 = {thrust_min} at once (searched {from_s:.3} s to \
-         {to_s:.3} s)"
-    )]
-    NoSplineDurationJointly {
-        /// `rate_max_dps`, °/s.
-        rate_max_dps: f64,
-        /// `thrust_max_mps2`, m/s².
-        thrust_max: f64,
-        /// `thrust_min_mps2`, m/s².
-        thrust_min: f64,
-        /// Shortest duration searched, s.
-        from_s: f64,
-        /// Longest duration searched, s.
-        to_s: f64,
-    },
-}
-
-/// Figures of merit of a designed figure-eight.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
-pub struct ManeuverSummary {
-    /// Period `T`, s.
-    pub period_s: f64,
-    /// Mean speed, path length over period, m/s.
-    pub mean_speed_mps: f64,
-    /// Largest speed along the path (at the crossing of the splines), m/s.
-    pub max_speed_mps: f64,
-    /// Duration of one semicircle, s.
-    pub circle_time_s: f64,
-    /// Duration of one spline, s.
-    pub spline_time_s: f64,
-    /// Largest mass-normalised thrust along the path, m/s².
-    pub max_thrust_mps2: f64,
-    /// Largest rotation rate of the thrust direction along the path, °/s.
-    pub max_rate_dps: f64,
-    /// Length of one period of the path, m.
-    pub path_length_m: f64,
-}
-
 /// Planar kinematic state (x, y) of a boundary point.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Boundary {
@@ -276,7 +153,7 @@ struct Boundary {
 #[derive(Clone, Debug, PartialEq)]
 struct Spline7 {
     duration: f64,
-    derivs: [[[f64; 8]; 2]; 4],
+    derivs: [[[f64; 8]; 2]; 5],
 }
 
 impl Spline7 {
@@ -287,7 +164,7 @@ impl Spline7 {
     fn new(start: &Boundary, end: &Boundary, duration: f64) -> Self {
         let d = duration;
         let (d2, d3) = (d * d, d * d * d);
-        let mut derivs = [[[0.0; 8]; 2]; 4];
+        let mut derivs = [[[0.0; 8]; 2]; 5];
         for axis in 0..2 {
             let c0 = start.p[axis];
             let c1 = d * start.v[axis];
@@ -344,6 +221,11 @@ impl Spline7 {
             acceleration: Vec3::new(a[0], a[1], 0.0),
             jerk: Vec3::new(j[0], j[1], 0.0),
         }
+    }
+
+    /// Snap (x, y) at time `tau` into the spline, m/s⁴.
+    fn snap(&self, tau: f64) -> [f64; 2] {
+        self.eval(4, tau / self.duration)
     }
 
     /// Thrust and thrust-direction rate at normalised time `sigma`.
@@ -423,7 +305,7 @@ impl Spline7 {
 /// Each sampled local maximum (ends included) within a relative `1e-3` of the
 /// largest sample is refined by a golden-section search over the intervals on
 /// either side of it.
-fn refined_max(values: &[f64], f: impl Fn(f64) -> f64) -> f64 {
+pub(super) fn refined_max(values: &[f64], f: impl Fn(f64) -> f64) -> f64 {
     let Some(n) = values.len().checked_sub(1).filter(|&n| n > 0) else {
         return values.first().copied().unwrap_or(f64::NEG_INFINITY);
     };
@@ -487,7 +369,7 @@ fn planar_inputs(acc: [f64; 2], jerk: [f64; 2]) -> (f64, f64) {
 /// Thrust and thrust-direction rate from acceleration and jerk (see
 /// [`FigureEight::inputs`]).
 #[inline]
-fn inputs_from(acc: Vec3, jerk: Vec3) -> (f64, f64) {
+pub(super) fn inputs_from(acc: Vec3, jerk: Vec3) -> (f64, f64) {
     let f = acc + Vec3::new(0.0, 0.0, GRAVITY);
     let a = f.norm();
     if a == 0.0 {
@@ -549,6 +431,15 @@ impl Semicircle {
             a: [-r * w * w * c, -r * w * w * s],
             j: [dir * r * w * w * w * s, -dir * r * w * w * w * c],
         }
+    }
+
+    /// Snap (x, y) at time `tau` into the semicircle, m/s⁴: `ω⁴` times the
+    /// offset from the centre.
+    fn snap(&self, tau: f64) -> [f64; 2] {
+        let (r, w) = (self.radius, self.omega);
+        let (s, c) = (PI / 2.0 + self.dir * w * tau).sin_cos();
+        let w4 = w * w * w * w;
+        [r * w4 * c, r * w4 * s]
     }
 
     fn sample(&self, tau: f64, z: f64) -> TrajectorySample {
@@ -762,8 +653,8 @@ impl FigureEight {
                 period_s: 0.0,
                 mean_speed_mps: 0.0,
                 max_speed_mps: 0.0,
-                circle_time_s: 0.0,
-                spline_time_s: 0.0,
+                circle_time_s: Some(0.0),
+                spline_time_s: Some(0.0),
                 max_thrust_mps2: 0.0,
                 max_rate_dps: 0.0,
                 path_length_m: 0.0,
@@ -859,8 +750,8 @@ impl FigureEight {
             period_s: period,
             mean_speed_mps: path_length / period,
             max_speed_mps: max_speed,
-            circle_time_s: self.circle_time,
-            spline_time_s: self.spline_time,
+            circle_time_s: Some(self.circle_time),
+            spline_time_s: Some(self.spline_time),
             max_thrust_mps2: max_thrust,
             max_rate_dps: max_rate.to_degrees(),
             path_length_m: path_length,
@@ -898,12 +789,7 @@ impl FigureEight {
     /// `[0, T)`, so negative times and times of many periods are fine. A NaN `t`
     /// gives a NaN sample.
     pub fn sample(&self, t: f64) -> TrajectorySample {
-        let period = self.period();
-        let mut tau = t.rem_euclid(period);
-        if tau >= period {
-            // rem_euclid of a tiny negative number can round up to the period.
-            tau = 0.0;
-        }
+        let tau = self.wrap(t);
         let (tc, ts, z) = (self.circle_time, self.spline_time, self.params.height_m);
         if tau < tc {
             self.left.sample(tau, z)
@@ -914,6 +800,43 @@ impl FigureEight {
         } else {
             self.spline_b.sample(tau - 2.0 * tc - ts, z)
         }
+    }
+
+    /// `t` wrapped into `[0, T)`.
+    fn wrap(&self, t: f64) -> f64 {
+        let period = self.period();
+        let tau = t.rem_euclid(period);
+        if tau >= period {
+            // rem_euclid of a tiny negative number can round up to the period.
+            0.0
+        } else {
+            tau
+        }
+    }
+
+    /// The snap (fourth derivative) of `p*(t)`, m/s⁴. The splines match position
+    /// to jerk at their ends, so the snap jumps at the four junctions; it is
+    /// finite everywhere.
+    pub fn snap(&self, t: f64) -> Vec3 {
+        let tau = self.wrap(t);
+        let (tc, ts) = (self.circle_time, self.spline_time);
+        let s = if tau < tc {
+            self.left.snap(tau)
+        } else if tau < tc + ts {
+            self.spline_a.snap(tau - tc)
+        } else if tau < 2.0 * tc + ts {
+            self.right.snap(tau - tc - ts)
+        } else {
+            self.spline_b.snap(tau - 2.0 * tc - ts)
+        };
+        Vec3::new(s[0], s[1], 0.0)
+    }
+
+    /// The times of the four junctions in `[0, T)`: semicircle to spline A,
+    /// spline A to the right semicircle, and so on, s.
+    pub fn joints(&self) -> [f64; 4] {
+        let (tc, ts) = (self.circle_time, self.spline_time);
+        [0.0, tc, tc + ts, 2.0 * tc + ts]
     }
 
     /// The time-scaled trajectory of eqs. (25)–(27): `p*_λ(t) = p*(λ t)`, whose
@@ -964,8 +887,8 @@ mod tests {
         assert!((s.period_s - 3.286).abs() < 0.005, "{s:?}");
         assert!((s.mean_speed_mps - 4.05).abs() < 0.01, "{s:?}");
         assert!((s.max_speed_mps - 6.02).abs() < 0.01, "{s:?}");
-        assert!((s.spline_time_s - 0.933).abs() < 0.001, "{s:?}");
-        assert!((s.circle_time_s - 0.710).abs() < 0.001, "{s:?}");
+        assert!((s.spline_time_s.unwrap() - 0.933).abs() < 0.001, "{s:?}");
+        assert!((s.circle_time_s.unwrap() - 0.710).abs() < 0.001, "{s:?}");
         assert!((s.max_thrust_mps2 - 17.65).abs() < 1e-6, "{s:?}");
         // The rate bound binds on the splines.
         assert!(s.max_rate_dps <= 500.0 * (1.0 + 1e-6), "{s:?}");
