@@ -61,6 +61,49 @@ const BAD: &[(&str, &[&str])] = &[
         "[maneuver]\nlength_m = 9.0\n",
         &["maneuver", "flight volume", "safety.volume_max_m[0]"],
     ),
+    // Issue 17: the other kinds of maneuver.
+    (
+        "[maneuver]\nkind = \"waypoints\"\npoints_m = [[0.0, 0.0, 1.5], [1.0, 0.0, 1.5]]\n",
+        &["maneuver", "points_m", "at least 3 points (got 2)"],
+    ),
+    (
+        "[maneuver]\nkind = \"waypoints\"\npoints_m = [[0.0, 0.0, 1.5], [1.0, 0.0, 1.5], [1.0, 0.0, 1.5], [0.0, 1.0, 1.5]]\n",
+        &["maneuver", "points_m[2] repeats points_m[1]"],
+    ),
+    (
+        "[maneuver]\nkind = \"circle\"\nlength_m = 3.0\n",
+        &["length_m", "kind = \"circle\""],
+    ),
+    ("[maneuver]\nkind = \"spiral\"\n", &["kind must be one of"]),
+    (
+        "[maneuver]\nkind = \"lissajous\"\nfrequency = [2, 4, 2]\n",
+        &["maneuver", "frequency", "common factor 2"],
+    ),
+    // No period is slow enough: hovering needs a_min < g.
+    (
+        "[maneuver]\nkind = \"circle\"\nthrust_min_mps2 = 10.0\n",
+        &["maneuver", "thrust_min_mps2", "below g"],
+    ),
+    (
+        "[maneuver]\nkind = \"circle\"\nperiod_s = 1.0\n",
+        &["maneuver", "period_s = 1 s breaks thrust_max_mps2"],
+    ),
+    (
+        "[maneuver]\nkind = \"file\"\n",
+        &["maneuver.path", "required"],
+    ),
+    (
+        "[maneuver]\nkind = \"file\"\npath = \"open.csv\"\n",
+        &["maneuver.path", "open.csv", "not periodic"],
+    ),
+    (
+        "[maneuver]\nkind = \"file\"\npath = \"missing.csv\"\n",
+        &["maneuver.path", "missing.csv"],
+    ),
+    (
+        "[maneuver]\nkind = \"file\"\npath = \"sparse.csv\"\nharmonics = 12\n",
+        &["maneuver.path", "too sparse"],
+    ),
 ];
 
 fn run(args: &[&str]) -> (Option<i32>, String) {
@@ -77,6 +120,11 @@ fn run(args: &[&str]) -> (Option<i32>, String) {
 #[test]
 fn every_bad_config_is_one_line_naming_the_key_and_exit_2() {
     let (_, dir) = support::unique("cfg");
+    // Sample files of `kind = "file"`, beside the config: one that does not
+    // close its loop, one with too few samples for its harmonics.
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("open.csv"), "t,x,y,z\n0,1,0,1.5\n1,0,1,1.5\n2,-1,0,1.5\n3,0,-1,1.5\n").unwrap();
+    std::fs::write(dir.join("sparse.csv"), "0,1,0,1.5\n1,0,1,1.5\n2,-1,0,1.5\n3,0,-1,1.5\n4,1,0,1.5\n").unwrap();
     let mut failures = Vec::new();
     for (text, needles) in BAD {
         let path = support::write_config(&dir, "bad.toml", text);
@@ -122,18 +170,22 @@ fn a_missing_config_file_is_one_line_and_exit_2() {
 fn every_launch_config_in_the_repository_is_valid() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("launch");
     let mut n = 0;
-    for dir in [root.clone(), root.join("section-vi")] {
+    for dir in [
+        root.clone(),
+        root.join("section-vi"),
+        root.join("identified"),
+        root.join("maneuvers"),
+    ] {
         for entry in std::fs::read_dir(&dir).unwrap().flatten() {
             let p = entry.path();
             if p.extension().is_some_and(|e| e == "toml") {
                 let text = std::fs::read_to_string(&p).unwrap();
-                quad_ilc_core::config::Config::from_toml(&text, &p.display().to_string())
-                    .unwrap_or_else(|e| panic!("{e}"));
+                quad_ilc_kit::config_from_text(&text, &p).unwrap_or_else(|e| panic!("{e}"));
                 n += 1;
             }
         }
     }
-    assert!(n >= 7);
+    assert!(n >= 15, "{n}");
 }
 
 #[test]

@@ -379,8 +379,11 @@ impl Maneuver {
 
 impl ManeuverError {
     /// An [`ManeuverError::Invalid`] key.
-    pub fn invalid(key: &'static str, reason: String) -> Self {
-        ManeuverError::Invalid { key, reason }
+    pub fn invalid(key: impl Into<String>, reason: String) -> Self {
+        ManeuverError::Invalid {
+            key: key.into(),
+            reason,
+        }
     }
 }
 
@@ -404,8 +407,8 @@ pub enum ManeuverError {
     /// A key of the maneuver's shape is out of range or malformed.
     #[error("{key} {reason}")]
     Invalid {
-        /// The key (`points_m`, `path`, …).
-        key: &'static str,
+        /// The key (`points_m`, `points_m[3]`, `path`, …).
+        key: String,
         /// What is wrong with it.
         reason: String,
     },

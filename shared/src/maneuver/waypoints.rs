@@ -50,8 +50,8 @@ impl PeriodicSpline {
         }
         if let Some(i) = pts.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
             return Err(ManeuverError::invalid(
-                "points_m",
-                format!("[{i}] must be finite (got {:?})", pts[i]),
+                format!("points_m[{i}]"),
+                format!("must be finite (got {:?})", pts[i]),
             ));
         }
         let speeds = &shape.speed_mps;
@@ -64,8 +64,8 @@ impl PeriodicSpline {
             }
             if let Some(i) = speeds.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
                 return Err(ManeuverError::invalid(
-                    "speed_mps",
-                    format!("[{i}] must be a positive finite speed (got {})", speeds[i]),
+                    format!("speed_mps[{i}]"),
+                    format!("must be a positive finite speed (got {})", speeds[i]),
                 ));
             }
         }
@@ -75,12 +75,17 @@ impl PeriodicSpline {
             let chord = (point(i + 1) - point(i)).norm();
             if chord < MIN_SEGMENT_M {
                 let (a, b) = (i, (i + 1) % n);
-                let why = if b == 0 {
-                    format!("[{a}] repeats points_m[0]: the list is closed by itself, do not repeat the first point at the end")
+                return Err(if b == 0 {
+                    ManeuverError::invalid(
+                        format!("points_m[{a}]"),
+                        "repeats points_m[0]: the list is closed by itself, do not repeat the first point at the end".into(),
+                    )
                 } else {
-                    format!("[{b}] repeats points_m[{a}] (closer than {MIN_SEGMENT_M} m)")
-                };
-                return Err(ManeuverError::invalid("points_m", why));
+                    ManeuverError::invalid(
+                        format!("points_m[{b}]"),
+                        format!("repeats points_m[{a}] (closer than {MIN_SEGMENT_M} m)"),
+                    )
+                });
             }
             let speed = if speeds.is_empty() {
                 1.0
@@ -213,6 +218,6 @@ mod tests {
         let mut twice = WaypointsShape::default();
         twice.points_m.insert(2, twice.points_m[1]);
         let e = PeriodicSpline::through(&twice).unwrap_err().to_string();
-        assert!(e.contains("points_m[2] repeats points_m[1]") || e.contains("[2] repeats points_m[1]"), "{e}");
+        assert!(e.contains("points_m[2] repeats points_m[1]"), "{e}");
     }
 }
