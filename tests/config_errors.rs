@@ -102,7 +102,7 @@ const BAD: &[(&str, &[&str])] = &[
     ),
     (
         "[maneuver]\nkind = \"file\"\npath = \"sparse.csv\"\nharmonics = 12\n",
-        &["maneuver.path", "too sparse"],
+        &["maneuver", "sparse.csv", "too sparse"],
     ),
 ];
 

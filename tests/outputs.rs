@@ -319,6 +319,20 @@ fn simulate_leaves_a_recording_figures_report_and_corrections_that_carry_its_num
     check_outputs(&out);
 }
 
+/// `simulate`'s and lockstep `launch`'s summary.json and recording.mcap are
+/// the same bytes (the recorder restores the in-process order).
+fn same_summary_and_recording(sim: &Path, run: &Path) {
+    assert_eq!(
+        std::fs::read(sim.join("summary.json")).unwrap(),
+        std::fs::read(run.join("summary.json")).unwrap()
+    );
+    assert!(
+        std::fs::read(sim.join("recording.mcap")).unwrap()
+            == std::fs::read(run.join("recording.mcap")).unwrap(),
+        "recording.mcap differs between simulate and lockstep launch"
+    );
+}
+
 #[test]
 fn lockstep_launch_records_the_same_bytes_as_simulate() {
     let (prefix, dir) = support::unique("out-launch");
@@ -329,16 +343,7 @@ fn lockstep_launch_records_the_same_bytes_as_simulate() {
     let (sim, run) = (dir.join("sim"), dir.join("launch"));
     check_outputs(&run);
     assert!(run.join("logs/recorder.log").exists());
-    assert_eq!(
-        std::fs::read(sim.join("summary.json")).unwrap(),
-        std::fs::read(run.join("summary.json")).unwrap()
-    );
-    // The recorder restores the in-process order: the same file, byte for byte.
-    assert!(
-        std::fs::read(sim.join("recording.mcap")).unwrap()
-            == std::fs::read(run.join("recording.mcap")).unwrap(),
-        "recording.mcap differs between simulate and lockstep launch"
-    );
+    same_summary_and_recording(&sim, &run);
     for (f, _) in CSV_FILES {
         assert!(
             std::fs::read(sim.join("csv").join(f)).unwrap()
@@ -357,6 +362,39 @@ fn lockstep_launch_records_the_same_bytes_as_simulate() {
         std::fs::read(sim.join("corrections.toml")).unwrap(),
         std::fs::read(run.join("corrections.toml")).unwrap()
     );
+    assert_clean(&prefix);
+}
+
+#[test]
+fn a_maneuver_from_a_file_flies_through_the_pipeline_as_in_one_process() {
+    // Issue 17: the samples file is named relative to the config; every
+    // process of the run reads it again from OUT/config.toml (absolute).
+    let (prefix, dir) = support::unique("out-file");
+    let csv = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch/maneuvers/bean.csv");
+    std::fs::create_dir_all(dir.join("cfg")).unwrap();
+    std::fs::copy(&csv, dir.join("cfg/loop.csv")).unwrap();
+    let cfg = support::write_config(
+        &dir.join("cfg"),
+        "file.toml",
+        &format!("{SHORT_FIXED}[maneuver]\nkind = \"file\"\npath = \"loop.csv\"\n"),
+    );
+    simulate_ok(&cfg, &dir.join("sim"), &[]);
+    let (status, stderr) = launch(&cfg, &dir.join("launch"), &prefix, &[]);
+    assert!(status.success(), "launch failed:\n{stderr}");
+    let (sim, run) = (dir.join("sim"), dir.join("launch"));
+    same_summary_and_recording(&sim, &run);
+    let resolved = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(resolved.contains("kind = \"file\""), "{resolved}");
+    assert!(resolved.contains("cfg/loop.csv"), "an absolute path: {resolved}");
+    let report = std::fs::read_to_string(run.join("report.md")).unwrap();
+    assert!(report.contains("- maneuver: file ("), "{report}");
+    // The path climbs and dips: a side view beside Fig. 3.
+    assert!(run.join("figures/side_view.png").exists());
+    assert!(run.join("figures/fig3_horizontal_plane.svg").exists());
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["maneuver"]["kind"], "file");
+    assert_eq!(summary["iterations"].as_array().unwrap().len(), 4);
     assert_clean(&prefix);
 }
 
@@ -456,6 +494,11 @@ fn corrections_for_another_harmonic_count_or_maneuver_are_refused_with_exit_2() 
             "maneuver.toml",
             "[experiment]\niterations = 1\n[maneuver]\nlength_m = 5.0\n",
             "another maneuver",
+        ),
+        (
+            "circle.toml",
+            "[experiment]\niterations = 1\n[maneuver]\nkind = \"circle\"\n",
+            "this experiment flies circle (",
         ),
     ];
     for (name, text, needle) in cases {

@@ -133,7 +133,14 @@ impl Maneuver {
                             ));
                         }
                         let (fit, _) =
-                            FourierPath::fit(&f.samples, f.harmonics, f.fit_tolerance_m)?;
+                            FourierPath::fit(&f.samples, f.harmonics, f.fit_tolerance_m)
+                                .map_err(|e| match e {
+                                    // Name the file: "path /…/x.csv is too sparse: …".
+                                    ManeuverError::Invalid { key, reason } if key == "path" => {
+                                        ManeuverError::invalid(key, format!("{} {reason}", f.path))
+                                    }
+                                    e => e,
+                                })?;
                         UnitPath::Fourier(fit)
                     }
                     Shape::FigureEight(_) => unreachable!("handled above"),
