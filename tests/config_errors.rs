@@ -123,8 +123,16 @@ fn every_bad_config_is_one_line_naming_the_key_and_exit_2() {
     // Sample files of `kind = "file"`, beside the config: one that does not
     // close its loop, one with too few samples for its harmonics.
     std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(dir.join("open.csv"), "t,x,y,z\n0,1,0,1.5\n1,0,1,1.5\n2,-1,0,1.5\n3,0,-1,1.5\n").unwrap();
-    std::fs::write(dir.join("sparse.csv"), "0,1,0,1.5\n1,0,1,1.5\n2,-1,0,1.5\n3,0,-1,1.5\n4,1,0,1.5\n").unwrap();
+    std::fs::write(
+        dir.join("open.csv"),
+        "t,x,y,z\n0,1,0,1.5\n1,0,1,1.5\n2,-1,0,1.5\n3,0,-1,1.5\n",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("sparse.csv"),
+        "0,1,0,1.5\n1,0,1,1.5\n2,-1,0,1.5\n3,0,-1,1.5\n4,1,0,1.5\n",
+    )
+    .unwrap();
     let mut failures = Vec::new();
     for (text, needles) in BAD {
         let path = support::write_config(&dir, "bad.toml", text);

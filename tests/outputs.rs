@@ -385,7 +385,10 @@ fn a_maneuver_from_a_file_flies_through_the_pipeline_as_in_one_process() {
     same_summary_and_recording(&sim, &run);
     let resolved = std::fs::read_to_string(run.join("config.toml")).unwrap();
     assert!(resolved.contains("kind = \"file\""), "{resolved}");
-    assert!(resolved.contains("cfg/loop.csv"), "an absolute path: {resolved}");
+    assert!(
+        resolved.contains("cfg/loop.csv"),
+        "an absolute path: {resolved}"
+    );
     let report = std::fs::read_to_string(run.join("report.md")).unwrap();
     assert!(report.contains("- maneuver: file ("), "{report}");
     // The path climbs and dips: a side view beside Fig. 3.

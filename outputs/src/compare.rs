@@ -149,12 +149,14 @@ pub fn read_runs(dirs: &[PathBuf]) -> Result<Vec<Run>, Error> {
 
 /// Errors on the first run whose maneuver differs from the first known one.
 pub fn check_same_maneuver(runs: &[Run]) -> Result<(), Error> {
-    let mut known = runs.iter().filter_map(|r| r.maneuver.as_ref().map(|m| (r, m)));
+    let mut known = runs
+        .iter()
+        .filter_map(|r| r.maneuver.as_ref().map(|m| (r, m)));
     let Some((first, m0)) = known.next() else {
         return Ok(());
     };
     for (r, m) in known {
-        if !m.same_as(&m0) {
+        if !m.same_as(m0) {
             return Err(Error::DifferentManeuvers(format!(
                 "{} and {} are runs of different maneuvers ({m0} against {m}): compare runs of one maneuver",
                 first.dir.display(),

@@ -310,9 +310,11 @@ pub fn write_all(
         })
         .collect();
     let extent = |axis: usize| {
-        let (lo, hi) = path.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-            (lo.min(p[axis]), hi.max(p[axis]))
-        });
+        let (lo, hi) = path
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(p[axis]), hi.max(p[axis]))
+            });
         hi - lo
     };
     let last_distinct = c
@@ -362,7 +364,10 @@ pub fn write_all(
         let along = if extent(0) >= extent(1) { 0 } else { 1 };
         let name = ["x", "y"][along];
         files.extend(save(
-            &plane(format!("Side view, {name}–z plane ({lambda_text})"), (along, 2)),
+            &plane(
+                format!("Side view, {name}–z plane ({lambda_text})"),
+                (along, 2),
+            ),
             dir,
             "side_view",
         )?);

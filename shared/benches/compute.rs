@@ -21,7 +21,7 @@ use quad_ilc_core::dynamics::{Plant, PlantConfig};
 use quad_ilc_core::experiment::{run_in_process, NoMonitor};
 use quad_ilc_core::fourier::{decompose, Spectrum};
 use quad_ilc_core::learning::update;
-use quad_ilc_core::maneuver::{Maneuver, FigureEightParams};
+use quad_ilc_core::maneuver::{FigureEightParams, Maneuver};
 use quad_ilc_core::math::{Mat3, Quat, Vec3, GRAVITY};
 use quad_ilc_core::msg::{Command, Header, MocapSample};
 use quad_ilc_core::observer::{Observer, ObserverConfig};

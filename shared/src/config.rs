@@ -311,6 +311,11 @@ impl SchedulingConfig {
     }
 }
 
+/// Reads a `kind = "file"` maneuver's samples: given its `path` key, the path
+/// resolved (absolute) and the file's text, or why not (see
+/// [`Config::from_toml_with`]).
+pub type FileReader<'a> = &'a dyn Fn(&str) -> Result<(String, String), String>;
+
 /// The whole configuration of an experiment.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -390,7 +395,7 @@ impl Config {
     pub fn from_toml_with(
         text: &str,
         origin: &str,
-        read_file: &dyn Fn(&str) -> Result<(String, String), String>,
+        read_file: FileReader<'_>,
     ) -> Result<Self, ConfigError> {
         let mut cfg: Config = toml::from_str(text).map_err(|e| {
             let at = e.span().map(|s| s.start.min(text.len()));
@@ -416,10 +421,7 @@ impl Config {
 
     /// Reads the samples of a `kind = "file"` maneuver (see
     /// [`Config::from_toml_with`]); nothing for other kinds or when loaded.
-    pub fn load_maneuver_file(
-        &mut self,
-        read_file: &dyn Fn(&str) -> Result<(String, String), String>,
-    ) -> Result<(), ConfigError> {
+    pub fn load_maneuver_file(&mut self, read_file: FileReader<'_>) -> Result<(), ConfigError> {
         let Some((path, true)) = self.maneuver.file() else {
             return Ok(());
         };
@@ -438,11 +440,9 @@ impl Config {
 
     /// Checks every section (the maneuver by designing it).
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let eight = Maneuver::design(&self.maneuver).map_err(|e| {
-            ConfigError::Invalid {
-                key: "maneuver".into(),
-                reason: e.to_string(),
-            }
+        let eight = Maneuver::design(&self.maneuver).map_err(|e| ConfigError::Invalid {
+            key: "maneuver".into(),
+            reason: e.to_string(),
         })?;
         self.experiment.validate()?;
         self.learning.validate()?;

@@ -411,7 +411,10 @@ mod tests {
         let m2 = Maneuver::design(&longer.maneuver).unwrap();
         let e = file.check(&longer, &m2, path).unwrap_err().to_string();
         assert!(e.contains("made for another maneuver"), "{e}");
-        assert!(e.contains("length_m = 4.0") && e.contains("length_m = 5.0"), "{e}");
+        assert!(
+            e.contains("length_m = 4.0") && e.contains("length_m = 5.0"),
+            "{e}"
+        );
 
         // Another kind altogether: both are named.
         let mut circle = cfg.clone();
@@ -419,7 +422,8 @@ mod tests {
         let m3 = Maneuver::design(&circle.maneuver).unwrap();
         let e = file.check(&circle, &m3, path).unwrap_err().to_string();
         assert!(
-            e.contains("the file's is figure-eight (") && e.contains("this experiment flies circle ("),
+            e.contains("the file's is figure-eight (")
+                && e.contains("this experiment flies circle ("),
             "{e}"
         );
         assert!(!e.contains('\n'));

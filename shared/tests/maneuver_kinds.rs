@@ -26,7 +26,10 @@ fn kinds() -> Vec<(&'static str, ManeuverParams)> {
         ..WaypointsShape::default()
     });
     let mut file = ManeuverParams::default_of(ManeuverKind::File);
-    let csv = format!("{}/../launch/maneuvers/bean.csv", env!("CARGO_MANIFEST_DIR"));
+    let csv = format!(
+        "{}/../launch/maneuvers/bean.csv",
+        env!("CARGO_MANIFEST_DIR")
+    );
     file.load_file(csv.clone(), &std::fs::read_to_string(&csv).unwrap())
         .unwrap();
     if let Shape::File(f) = &mut file.shape {
@@ -35,8 +38,14 @@ fn kinds() -> Vec<(&'static str, ManeuverParams)> {
     vec![
         ("circle", ManeuverParams::default_of(ManeuverKind::Circle)),
         ("vertical circle", vertical),
-        ("lissajous", ManeuverParams::default_of(ManeuverKind::Lissajous)),
-        ("waypoints", ManeuverParams::default_of(ManeuverKind::Waypoints)),
+        (
+            "lissajous",
+            ManeuverParams::default_of(ManeuverKind::Lissajous),
+        ),
+        (
+            "waypoints",
+            ManeuverParams::default_of(ManeuverKind::Waypoints),
+        ),
         ("waypoints with speed hints", hinted),
         ("file", file),
     ]
@@ -77,9 +86,18 @@ fn inputs_stay_within_the_bounds_and_reach_one_of_them() {
             (a_max, a_min, w_max) = (a_max.max(a), a_min.min(a), w_max.max(w.to_degrees()));
         }
         // Finite differences are good to about 1e-6 relative here.
-        assert!(a_max <= b.thrust_max_mps2 * (1.0 + 1e-4), "{name}: thrust {a_max}");
-        assert!(a_min >= b.thrust_min_mps2 * (1.0 - 1e-4), "{name}: thrust {a_min}");
-        assert!(w_max <= b.rate_max_dps * (1.0 + 1e-4), "{name}: rate {w_max}");
+        assert!(
+            a_max <= b.thrust_max_mps2 * (1.0 + 1e-4),
+            "{name}: thrust {a_max}"
+        );
+        assert!(
+            a_min >= b.thrust_min_mps2 * (1.0 - 1e-4),
+            "{name}: thrust {a_min}"
+        );
+        assert!(
+            w_max <= b.rate_max_dps * (1.0 + 1e-4),
+            "{name}: rate {w_max}"
+        );
         let reached = [
             a_max / b.thrust_max_mps2,
             b.thrust_min_mps2 / a_min,
@@ -92,9 +110,15 @@ fn inputs_stay_within_the_bounds_and_reach_one_of_them() {
         let f = m.feasibility();
         assert!(f.feasible, "{name}");
         assert!((f.max_thrust.value - a_max).abs() < 1e-3 * a_max, "{name}");
-        assert!((f.max_rate.value - w_max).abs() < 1e-3 * w_max.max(1.0), "{name}");
+        assert!(
+            (f.max_rate.value - w_max).abs() < 1e-3 * w_max.max(1.0),
+            "{name}"
+        );
         let at = m.sample(f.max_thrust.time_s).position;
-        assert!((at - Vec3::from(f.max_thrust.position_m)).norm() < 1e-9, "{name}");
+        assert!(
+            (at - Vec3::from(f.max_thrust.position_m)).norm() < 1e-9,
+            "{name}"
+        );
     }
 }
 
@@ -176,8 +200,14 @@ fn time_scaling_is_the_paper_s_and_a_longer_period_is_the_same_path() {
             let b = s.sample(t);
             let direct = m.sample(lambda * t);
             assert!((a.position - direct.position).norm() < 1e-12, "{name}");
-            assert!((a.velocity - direct.velocity * lambda).norm() < 1e-12, "{name}");
-            assert!((a.jerk - direct.jerk * lambda.powi(3)).norm() < 1e-9, "{name}");
+            assert!(
+                (a.velocity - direct.velocity * lambda).norm() < 1e-12,
+                "{name}"
+            );
+            assert!(
+                (a.jerk - direct.jerk * lambda.powi(3)).norm() < 1e-9,
+                "{name}"
+            );
             for (x, y) in [
                 (a.position, b.position),
                 (a.velocity, b.velocity),
@@ -220,8 +250,10 @@ fn lissajous_moves_in_z() {
     let zs: Vec<f64> = (0..100)
         .map(|i| m.sample(m.period() * i as f64 / 100.0).position.z)
         .collect();
-    let (lo, hi) = zs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), z| {
-        (l.min(*z), h.max(*z))
-    });
+    let (lo, hi) = zs
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), z| {
+            (l.min(*z), h.max(*z))
+        });
     assert!(hi - lo > 0.55 && hi - lo < 0.61, "{lo}..{hi}");
 }

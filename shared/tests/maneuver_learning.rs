@@ -9,7 +9,10 @@ use quad_ilc_core::experiment::{run_in_process, NoMonitor, RunOutput};
 use quad_ilc_core::maneuver::Maneuver;
 
 fn launch_config(name: &str) -> Config {
-    let path = format!("{}/../launch/maneuvers/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+    let path = format!(
+        "{}/../launch/maneuvers/{name}.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
     let text = std::fs::read_to_string(&path).expect("launch config exists");
     Config::from_toml(&text, &path).expect("valid config")
 }

@@ -160,10 +160,7 @@ pub fn load_config(args: &CommonArgs) -> anyhow::Result<Config> {
 /// maneuver's samples are read from its `path` key, relative to the
 /// configuration file's folder (and kept as an absolute path).
 pub fn config_from_text(text: &str, path: &Path) -> Result<Config, ConfigError> {
-    let base = path
-        .parent()
-        .map(Path::to_path_buf)
-        .unwrap_or_default();
+    let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
     Config::from_toml_with(text, &path.display().to_string(), &|name| {
         read_maneuver_file(&base, name)
     })

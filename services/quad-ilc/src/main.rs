@@ -25,9 +25,12 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Design the minimum-time figure-eight of Section V-A and print its figures.
-    #[command(after_help = "Example:\n  quad-ilc maneuver --length 4 --radius 0.75 --json")]
-    Maneuver(cmd::maneuver::Args),
+    /// Design a periodic maneuver (the figure-eight of Section V-A by default, or a
+    /// circle, Lissajous curve, waypoint spline or CSV path) and print its figures.
+    #[command(
+        after_help = "Examples:\n  quad-ilc maneuver --length 4 --radius 0.75 --json\n  quad-ilc maneuver --kind circle --radius 1.0 --json\n  quad-ilc maneuver --config launch/maneuvers/slalom.toml"
+    )]
+    Maneuver(Box<cmd::maneuver::Args>),
     /// Run the learning experiment in one process (the deterministic reference).
     #[command(
         after_help = "Example:\n  quad-ilc simulate --config launch/fixed.toml --out out/fixed"
@@ -52,7 +55,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        Command::Maneuver(args) => cmd::maneuver::run(args),
+        Command::Maneuver(args) => cmd::maneuver::run(*args),
         Command::Simulate(args) => cmd::simulate::run(args),
         Command::Launch(args) => cmd::launch::run(args),
         Command::Bench(args) => cmd::bench::run(args),

@@ -1,6 +1,6 @@
 //! The `quad-ilc maneuver` command line contract.
 
-use quad_ilc_core::maneuver::{Maneuver, FigureEightParams};
+use quad_ilc_core::maneuver::{FigureEightParams, Maneuver};
 use std::process::{Command, Output};
 
 fn quad_ilc(args: &[&str]) -> Output {
@@ -111,9 +111,25 @@ fn maneuver_json_for_every_kind() {
     let t = json["period_s"].as_f64().unwrap();
     assert!((t - 2.0 * std::f64::consts::PI / v).abs() < 1e-6, "{json}");
     for args in [
-        &["--kind", "lissajous", "--amplitude", "1.5,0.75,0.3", "--frequency", "1,2,1", "--json"][..],
-        &["--kind", "waypoints", "--points", "0,0,1.5;2,1,1.5;0,2,1.5;-2,1,1.5", "--json"][..],
-        &["--kind", "circle", "--plane", "xz", "--center", "0,0,2", "--json"][..],
+        &[
+            "--kind",
+            "lissajous",
+            "--amplitude",
+            "1.5,0.75,0.3",
+            "--frequency",
+            "1,2,1",
+            "--json",
+        ][..],
+        &[
+            "--kind",
+            "waypoints",
+            "--points",
+            "0,0,1.5;2,1,1.5;0,2,1.5;-2,1,1.5",
+            "--json",
+        ][..],
+        &[
+            "--kind", "circle", "--plane", "xz", "--center", "0,0,2", "--json",
+        ][..],
     ] {
         let out = quad_ilc(args);
         assert!(out.status.success(), "{args:?}: {out:?}");
@@ -121,7 +137,10 @@ fn maneuver_json_for_every_kind() {
         assert!(json["period_s"].as_f64().unwrap() > 0.5, "{json}");
     }
     // The same keys from a config file.
-    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/../../launch/maneuvers/file.toml");
+    let cfg = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../launch/maneuvers/file.toml"
+    );
     let out = quad_ilc(&["--config", cfg, "--json"]);
     assert!(out.status.success(), "{out:?}");
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
@@ -130,7 +149,10 @@ fn maneuver_json_for_every_kind() {
 
 #[test]
 fn maneuver_rejects_bad_kinds_and_keys() {
-    assert_rejected(&["--kind", "waypoints", "--points", "0,0,1;1,0,1"], "points_m");
+    assert_rejected(
+        &["--kind", "waypoints", "--points", "0,0,1;1,0,1"],
+        "points_m",
+    );
     assert_rejected(
         &["--kind", "waypoints", "--points", "0,0,1;1,0,1;1,0,1;0,1,1"],
         "points_m[2] repeats points_m[1]",
@@ -139,7 +161,16 @@ fn maneuver_rejects_bad_kinds_and_keys() {
     assert_rejected(&["--kind", "spiral"], "kind");
     assert_rejected(&["--kind", "circle", "--period", "1.0"], "period_s");
     assert_rejected(&["--kind", "file"], "path");
-    assert_rejected(&["--kind", "file", "--file", "/nonexistent.csv"], "/nonexistent.csv");
-    assert_rejected(&["--kind", "lissajous", "--frequency", "2,4,2"], "frequency");
-    assert_rejected(&["--kind", "circle", "--thrust-min", "10"], "thrust_min_mps2");
+    assert_rejected(
+        &["--kind", "file", "--file", "/nonexistent.csv"],
+        "/nonexistent.csv",
+    );
+    assert_rejected(
+        &["--kind", "lissajous", "--frequency", "2,4,2"],
+        "frequency",
+    );
+    assert_rejected(
+        &["--kind", "circle", "--thrust-min", "10"],
+        "thrust_min_mps2",
+    );
 }

@@ -161,7 +161,11 @@ impl FourierPath {
             }
         }
         let svd = a.clone().svd(true, true);
-        let mut coef = [DVector::zeros(cols), DVector::zeros(cols), DVector::zeros(cols)];
+        let mut coef = [
+            DVector::zeros(cols),
+            DVector::zeros(cols),
+            DVector::zeros(cols),
+        ];
         for (axis, c) in coef.iter_mut().enumerate() {
             let b = DVector::from_iterator(rows.len(), rows.iter().map(|s| s[axis + 1]));
             *c = svd
@@ -181,11 +185,11 @@ impl FourierPath {
         let (mut worst, mut at) = (0.0, t0);
         for s in rows {
             let miss = (path.eval((s[0] - t0) / period)[0] - Vec3::new(s[1], s[2], s[3])).norm();
-            if !(miss <= worst) {
+            if miss > worst || miss.is_nan() {
                 (worst, at) = (miss, s[0]);
             }
         }
-        if !(worst <= tolerance_m) {
+        if worst > tolerance_m || worst.is_nan() {
             return Err(ManeuverError::invalid(
                 "path",
                 format!(
@@ -200,7 +204,13 @@ impl FourierPath {
 
     /// Position and its first four derivatives with respect to `σ` at `sigma`.
     pub fn eval(&self, sigma: f64) -> [Vec3; 5] {
-        let mut d = [self.mean, Vec3::zeros(), Vec3::zeros(), Vec3::zeros(), Vec3::zeros()];
+        let mut d = [
+            self.mean,
+            Vec3::zeros(),
+            Vec3::zeros(),
+            Vec3::zeros(),
+            Vec3::zeros(),
+        ];
         for &(k, c, s) in &self.terms {
             let w = TAU * f64::from(k);
             let (sn, cs) = (w * sigma).sin_cos();
@@ -227,7 +237,10 @@ fn finite(key: &'static str, v: &[f64; 3]) -> Result<(), ManeuverError> {
     if v.iter().all(|x| x.is_finite()) {
         Ok(())
     } else {
-        Err(ManeuverError::invalid(key, format!("must be finite (got {v:?})")))
+        Err(ManeuverError::invalid(
+            key,
+            format!("must be finite (got {v:?})"),
+        ))
     }
 }
 
@@ -264,24 +277,36 @@ pub fn parse_csv(text: &str, origin: &str) -> Result<Vec<[f64; 4]>, ManeuverErro
         if values.len() != 4 || !values.iter().all(|v| v.is_finite()) {
             return Err(ManeuverError::invalid(
                 "path",
-                format!("{origin}:{}: expected four finite numbers t, x, y, z", i + 1),
+                format!(
+                    "{origin}:{}: expected four finite numbers t, x, y, z",
+                    i + 1
+                ),
             ));
         }
         if let Some(last) = out.last() {
-            if !(values[0] > last[0]) {
+            if values[0] <= last[0] {
                 return Err(ManeuverError::invalid(
                     "path",
-                    format!("{origin}:{}: times must increase (t = {} after {})", i + 1, values[0], last[0]),
+                    format!(
+                        "{origin}:{}: times must increase (t = {} after {})",
+                        i + 1,
+                        values[0],
+                        last[0]
+                    ),
                 ));
             }
         }
         out.push([values[0], values[1], values[2], values[3]]);
     }
     let (Some(first), Some(last)) = (out.first(), out.last()) else {
-        return Err(ManeuverError::invalid("path", format!("{origin}: no samples")));
+        return Err(ManeuverError::invalid(
+            "path",
+            format!("{origin}: no samples"),
+        ));
     };
-    let gap = (Vec3::new(last[1], last[2], last[3]) - Vec3::new(first[1], first[2], first[3])).norm();
-    if out.len() < 3 || !(gap <= CLOSURE_TOLERANCE_M) {
+    let gap =
+        (Vec3::new(last[1], last[2], last[3]) - Vec3::new(first[1], first[2], first[3])).norm();
+    if out.len() < 3 || gap > CLOSURE_TOLERANCE_M || gap.is_nan() {
         return Err(ManeuverError::invalid(
             "path",
             format!(
@@ -313,7 +338,10 @@ mod tests {
             for k in 0..4 {
                 let fd = (b[k] - a[k]) / (2.0 * h);
                 let scale = 1.0 + d[k + 1].norm();
-                assert!((fd - d[k + 1]).norm() < 1e-5 * scale * (1.0 + 40.0 * k as f64), "k {k} at {s}");
+                assert!(
+                    (fd - d[k + 1]).norm() < 1e-5 * scale * (1.0 + 40.0 * k as f64),
+                    "k {k} at {s}"
+                );
             }
         }
     }
@@ -374,10 +402,19 @@ mod tests {
         let ok = "# a square-ish loop\nt,x,y,z\n0,1,0,1\n1,0,1,1\n2,-1,0,1\n3,0,-1,1\n4,1,0,1\n";
         assert_eq!(parse_csv(ok, "f.csv").unwrap().len(), 5);
         let open = ok.replace("4,1,0,1", "4,0.5,0,1");
-        assert!(parse_csv(&open, "f.csv").unwrap_err().to_string().contains("not periodic"));
+        assert!(parse_csv(&open, "f.csv")
+            .unwrap_err()
+            .to_string()
+            .contains("not periodic"));
         let back = ok.replace("2,-1,0,1", "0.5,-1,0,1");
-        assert!(parse_csv(&back, "f.csv").unwrap_err().to_string().contains("f.csv:5: times must increase"));
+        assert!(parse_csv(&back, "f.csv")
+            .unwrap_err()
+            .to_string()
+            .contains("f.csv:5: times must increase"));
         let bad = ok.replace("3,0,-1,1", "3,0,x,1");
-        assert!(parse_csv(&bad, "f.csv").unwrap_err().to_string().contains("f.csv:6"));
+        assert!(parse_csv(&bad, "f.csv")
+            .unwrap_err()
+            .to_string()
+            .contains("f.csv:6"));
     }
 }

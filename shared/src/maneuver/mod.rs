@@ -39,8 +39,8 @@ pub mod waypoints;
 pub use figure_eight::{FigureEight, FigureEightParams};
 pub use fourier_path::FourierPath;
 pub use params::{
-    CircleShape, EightShape, FileShape, InputBounds, LissajousShape, ManeuverKind,
-    ManeuverParams, Plane, Shape, WaypointsShape,
+    CircleShape, EightShape, FileShape, InputBounds, LissajousShape, ManeuverKind, ManeuverParams,
+    Plane, Shape, WaypointsShape,
 };
 pub use timing::{Extreme, Feasibility};
 pub use waypoints::PeriodicSpline;
@@ -75,7 +75,10 @@ impl UnitPath {
 enum Path {
     /// The figure-eight, flown at `lambda` times its designed speed (1 unless
     /// `period_s` asks for a slower one).
-    Eight { eight: FigureEight, lambda: f64 },
+    Eight {
+        eight: Box<FigureEight>,
+        lambda: f64,
+    },
     /// Any other kind, its unit path stretched to the period.
     Unit(UnitPath),
 }
@@ -113,7 +116,13 @@ impl Maneuver {
                 let e = params.figure_eight().expect("a figure-eight");
                 let eight = FigureEight::design(&e)?;
                 let t = eight.period();
-                (Path::Eight { eight, lambda: 1.0 }, t)
+                (
+                    Path::Eight {
+                        eight: Box::new(eight),
+                        lambda: 1.0,
+                    },
+                    t,
+                )
             }
             shape => {
                 timing::check_bounds(&bounds)?;
@@ -132,15 +141,14 @@ impl Maneuver {
                                 },
                             ));
                         }
-                        let (fit, _) =
-                            FourierPath::fit(&f.samples, f.harmonics, f.fit_tolerance_m)
-                                .map_err(|e| match e {
-                                    // Name the file: "path /…/x.csv is too sparse: …".
-                                    ManeuverError::Invalid { key, reason } if key == "path" => {
-                                        ManeuverError::invalid(key, format!("{} {reason}", f.path))
-                                    }
-                                    e => e,
-                                })?;
+                        let (fit, _) = FourierPath::fit(&f.samples, f.harmonics, f.fit_tolerance_m)
+                            .map_err(|e| match e {
+                                // Name the file: "path /…/x.csv is too sparse: …".
+                                ManeuverError::Invalid { key, reason } if key == "path" => {
+                                    ManeuverError::invalid(key, format!("{} {reason}", f.path))
+                                }
+                                e => e,
+                            })?;
                         UnitPath::Fourier(fit)
                     }
                     Shape::FigureEight(_) => unreachable!("handled above"),
@@ -227,9 +235,8 @@ impl Maneuver {
             .map(|i| self.sample(i as f64 * dt).velocity.norm())
             .collect();
         let path_length: f64 = speeds[..SUMMARY_SAMPLES].iter().sum::<f64>() * dt;
-        let max_speed = figure_eight::refined_max(&speeds, |s| {
-            self.sample(s * self.period).velocity.norm()
-        });
+        let max_speed =
+            figure_eight::refined_max(&speeds, |s| self.sample(s * self.period).velocity.norm());
         let (circle, spline) = match &self.path {
             Path::Eight { eight, lambda } => (
                 Some(eight.circle_time() / lambda),
@@ -551,4 +558,3 @@ pub struct ManeuverSummary {
     /// Length of one period of the path, m.
     pub path_length_m: f64,
 }
-

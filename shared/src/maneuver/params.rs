@@ -383,7 +383,11 @@ impl ManeuverParams {
     pub fn to_table(&self) -> toml::Table {
         let mut t = toml::Table::new();
         t.insert("kind".into(), self.kind().name().into());
-        for (k, v) in self.shape_entries().into_iter().chain(self.common_entries()) {
+        for (k, v) in self
+            .shape_entries()
+            .into_iter()
+            .chain(self.common_entries())
+        {
             t.insert(k, v);
         }
         t
@@ -476,7 +480,9 @@ impl<'de> Deserialize<'de> for ManeuverParams {
             Some(v) => ManeuverKind::deserialize(v).map_err(|_| {
                 D::Error::custom(format!(
                     "kind must be one of {}",
-                    ManeuverKind::ALL.map(|k| format!("\"{}\"", k.name())).join(", ")
+                    ManeuverKind::ALL
+                        .map(|k| format!("\"{}\"", k.name()))
+                        .join(", ")
                 ))
             })?,
         };
@@ -523,7 +529,10 @@ mod tests {
     fn old_figure_eight_sections_still_parse() {
         let p = parse("length_m = 3.0\nradius_m = 0.5\nthrust_max_mps2 = 15.0\n").unwrap();
         let e = p.figure_eight().unwrap();
-        assert_eq!((e.length_m, e.radius_m, e.thrust_max_mps2), (3.0, 0.5, 15.0));
+        assert_eq!(
+            (e.length_m, e.radius_m, e.thrust_max_mps2),
+            (3.0, 0.5, 15.0)
+        );
         assert_eq!(e.height_m, FigureEightParams::default().height_m);
         assert_eq!(parse("").unwrap(), ManeuverParams::default());
     }
@@ -543,7 +552,11 @@ mod tests {
             let mut p = ManeuverParams::default_of(kind);
             p.period_s = Some(4.5);
             let text = toml::to_string(&p).unwrap();
-            assert_eq!(toml::from_str::<ManeuverParams>(&text).unwrap(), p, "{text}");
+            assert_eq!(
+                toml::from_str::<ManeuverParams>(&text).unwrap(),
+                p,
+                "{text}"
+            );
             let json = serde_json::to_string(&p).unwrap();
             assert_eq!(serde_json::from_str::<ManeuverParams>(&json).unwrap(), p);
         }

@@ -118,7 +118,8 @@ impl Feasibility {
     /// The first bound broken, as `(key, limit, needed, time_s)`.
     pub fn broken(&self, bounds: &InputBounds) -> Option<(&'static str, f64, f64, f64)> {
         let tol = BOUND_TOLERANCE;
-        if !(self.max_thrust.value <= bounds.thrust_max_mps2 * (1.0 + tol)) {
+        let above = |v: f64, limit: f64| v > limit || v.is_nan();
+        if above(self.max_thrust.value, bounds.thrust_max_mps2 * (1.0 + tol)) {
             return Some((
                 "thrust_max_mps2",
                 bounds.thrust_max_mps2,
@@ -126,7 +127,10 @@ impl Feasibility {
                 self.max_thrust.time_s,
             ));
         }
-        if !(self.min_thrust.value >= bounds.thrust_min_mps2 * (1.0 - tol)) {
+        if above(
+            -self.min_thrust.value,
+            -bounds.thrust_min_mps2 * (1.0 - tol),
+        ) {
             return Some((
                 "thrust_min_mps2",
                 bounds.thrust_min_mps2,
@@ -134,7 +138,7 @@ impl Feasibility {
                 self.min_thrust.time_s,
             ));
         }
-        if !(self.max_rate.value <= bounds.rate_max_dps * (1.0 + tol)) {
+        if above(self.max_rate.value, bounds.rate_max_dps * (1.0 + tol)) {
             return Some((
                 "rate_max_dps",
                 bounds.rate_max_dps,
@@ -272,7 +276,5 @@ pub fn fastest_period(
         hi *= 1.0 + step;
         step *= 2.0;
     }
-    Err(ManeuverError::NoFeasiblePeriod {
-        longest_s: hi,
-    })
+    Err(ManeuverError::NoFeasiblePeriod { longest_s: hi })
 }

@@ -59,7 +59,10 @@ impl PeriodicSpline {
             if speeds.len() != n {
                 return Err(ManeuverError::invalid(
                     "speed_mps",
-                    format!("needs one hint per point ({n}), or none (got {})", speeds.len()),
+                    format!(
+                        "needs one hint per point ({n}), or none (got {})",
+                        speeds.len()
+                    ),
                 ));
             }
             if let Some(i) = speeds.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
@@ -193,13 +196,19 @@ mod tests {
         let sp = PeriodicSpline::through(&shape).unwrap();
         for (i, &k) in sp.joints().iter().enumerate() {
             let at = sp.eval(k);
-            assert!((at[0] - Vec3::from(shape.points_m[i])).norm() < 1e-9, "point {i}");
+            assert!(
+                (at[0] - Vec3::from(shape.points_m[i])).norm() < 1e-9,
+                "point {i}"
+            );
             // Just before the joint (the previous segment at its end).
             let prev = if i == 0 { 1.0 - 1e-12 } else { k - 1e-12 };
             let before = sp.eval(prev);
             for d in 0..5 {
                 let tol = 1e-6 * (1.0 + at[d].norm());
-                assert!((before[d] - at[d]).norm() < tol, "derivative {d} at joint {i}");
+                assert!(
+                    (before[d] - at[d]).norm() < tol,
+                    "derivative {d} at joint {i}"
+                );
             }
         }
     }
@@ -210,7 +219,10 @@ mod tests {
             points_m: vec![[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]],
             speed_mps: vec![],
         };
-        assert!(PeriodicSpline::through(&few).unwrap_err().to_string().contains("at least 3"));
+        assert!(PeriodicSpline::through(&few)
+            .unwrap_err()
+            .to_string()
+            .contains("at least 3"));
         let mut closed = WaypointsShape::default();
         closed.points_m.push(closed.points_m[0]);
         let e = PeriodicSpline::through(&closed).unwrap_err().to_string();

@@ -94,9 +94,7 @@ fn fly(cfg: &Config, ground: Vec3, abort_at_s: Option<f64>) -> Flown {
                 let check = mission
                     .apply_update(t, update, cfg.learning.settle_periods)
                     .unwrap();
-                assert!(
-                    check.is_none_or(|c| c.feasible(&Maneuver::design(&cfg.maneuver).unwrap()))
-                );
+                assert!(check.is_none_or(|c| c.feasible(&Maneuver::design(&cfg.maneuver).unwrap())));
             }
         }
         let position = msg::vec3(est.position);

@@ -8,7 +8,7 @@
 use super::*;
 use crate::fourier::Spectrum;
 use crate::learning::SafetyConfig;
-use crate::maneuver::{Maneuver, FigureEightParams};
+use crate::maneuver::{FigureEightParams, Maneuver};
 use crate::math::{Complex, Vec3};
 
 const RATE_HZ: f64 = 200.0;

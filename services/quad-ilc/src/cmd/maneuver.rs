@@ -103,8 +103,8 @@ impl Args {
         if let Some(path) = &self.config {
             let text = std::fs::read_to_string(path)
                 .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-            let doc: toml::Table =
-                toml::from_str(&text).map_err(|e| format!("{}: {}", path.display(), e.message()))?;
+            let doc: toml::Table = toml::from_str(&text)
+                .map_err(|e| format!("{}: {}", path.display(), e.message()))?;
             if let Some(toml::Value::Table(m)) = doc.get("maneuver") {
                 table = m.clone();
             }
@@ -116,8 +116,7 @@ impl Args {
             if !same {
                 // Another kind: keep only the keys every kind shares.
                 table.retain(|k, _| {
-                    quad_ilc_core::maneuver::InputBounds::KEYS.contains(&k.as_ref())
-                        || k == "period_s"
+                    quad_ilc_core::maneuver::InputBounds::KEYS.contains(&k) || k == "period_s"
                 });
             }
             table.insert("kind".into(), kind.clone().into());
@@ -183,7 +182,9 @@ impl Args {
             }
             let (resolved, text) =
                 quad_ilc_kit::read_maneuver_file(&base, path).map_err(|e| format!("path: {e}"))?;
-            params.load_file(resolved, &text).map_err(|e| e.to_string())?;
+            params
+                .load_file(resolved, &text)
+                .map_err(|e| e.to_string())?;
         }
         Ok(params)
     }
