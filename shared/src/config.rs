@@ -196,6 +196,12 @@ pub struct LaunchConfig {
     /// time, s (0.1–3600, typically 10; the learner's update of a period takes
     /// well under 1 s).
     pub lockstep_timeout_s: f64,
+    /// Serve a live Foxglove WebSocket view of the run on this `host:port`
+    /// (from the recorder; port 0: any free one); empty: none (default).
+    /// `quad-ilc launch --live` sets `127.0.0.1:8765`: loopback, reachable
+    /// from this machine only. Another interface (e.g. `0.0.0.0:8765`) only
+    /// when named here.
+    pub live: String,
 }
 
 impl Default for LaunchConfig {
@@ -208,6 +214,7 @@ impl Default for LaunchConfig {
             max_duration_s: 0.0,
             stale_timeout_s: 0.1,
             lockstep_timeout_s: 10.0,
+            live: String::new(),
         }
     }
 }
@@ -465,6 +472,16 @@ impl Config {
             stale_timeout_s: 0.001, 60.0;
             lockstep_timeout_s: 0.1, 3600.0;
         });
+        if !self.launch.live.is_empty() && self.launch.live.parse::<std::net::SocketAddr>().is_err()
+        {
+            return Err(ConfigError::Invalid {
+                key: "launch.live".into(),
+                reason: format!(
+                    "must be host:port with a numeric address, e.g. \"127.0.0.1:8765\" (got {:?})",
+                    self.launch.live
+                ),
+            });
+        }
         let control = self.experiment.control_rate_hz;
         check_whole_ratio(
             "plant.rate_hz",

@@ -19,6 +19,7 @@
 #![warn(missing_docs)]
 
 pub mod csv_out;
+pub mod live;
 pub mod mcap_out;
 pub mod order;
 pub mod proto;

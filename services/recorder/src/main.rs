@@ -19,7 +19,9 @@
 
 use anyhow::Context;
 use quad_ilc_core::config::ClockMode;
+use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_kit::{service_args, service_main, side_pacer, topic_options, topics};
+use quad_ilc_recorder::live::{LiveMeta, LiveView};
 use quad_ilc_recorder::order::Assembler;
 use quad_ilc_recorder::{Recorded, Recording, RecordingMeta, RecordingSummary, Stream};
 use quad_ilc_transport::{Message, Subscriber, Topic, Transport, TransportError};
@@ -149,6 +151,27 @@ fn run(
     let meta = RecordingMeta::for_config(cfg)?;
     let recording = Recording::create(&args.out, &meta, args.csv)
         .with_context(|| format!("cannot create the recording in {}", args.out.display()))?;
+    // The live view, if asked for: refused at once if its address is taken.
+    let live = match cfg.launch.live.as_str() {
+        "" => None,
+        addr => {
+            let view = LiveView::start(
+                addr,
+                &LiveMeta {
+                    control_rate_hz: meta.control_rate_hz,
+                    nominal_period_s: Maneuver::design(&cfg.maneuver)?.period(),
+                    nominal_path: meta.nominal_path.clone(),
+                    wall_clock: meta.wall_clock,
+                },
+            )?;
+            tracing::info!(
+                port = view.port(),
+                "live view on ws://{}",
+                addr_with_port(addr, view.port())
+            );
+            Some(view)
+        }
+    };
     let state = subscribe(transport, topics::VEHICLE_STATE, clock, TICK_BUFFER)?;
     let mocap = subscribe(transport, topics::MOCAP, clock, TICK_BUFFER)?;
     let estimate = subscribe(transport, topics::ESTIMATE, clock, TICK_BUFFER)?;
@@ -205,6 +228,11 @@ fn run(
         drain(&status, Recorded::Status, &mut assembler)?;
         if let Some((tx, _)) = &writer {
             assembler.pop_ready(&mut batch);
+            if let Some(live) = &live {
+                for r in &batch {
+                    live.offer(r);
+                }
+            }
             if !batch.is_empty() {
                 tx.send(ToWriter::Samples(std::mem::take(&mut batch)))
                     .map_err(|_| anyhow::anyhow!("the writer thread stopped"))?;
@@ -244,5 +272,17 @@ fn run(
             .map_err(|_| anyhow::anyhow!("the writer thread panicked"))??;
         report(if ended { "complete" } else { "stopped" }, &summary);
     }
+    if let Some(live) = live {
+        let dropped = live.stop();
+        tracing::info!(dropped, "live view stopped");
+    }
     Ok(())
+}
+
+/// `addr` with its port replaced by `port` (the one bound, for port 0).
+fn addr_with_port(addr: &str, port: u16) -> String {
+    match addr.rsplit_once(':') {
+        Some((host, _)) => format!("{host}:{port}"),
+        None => format!("{addr}:{port}"),
+    }
 }

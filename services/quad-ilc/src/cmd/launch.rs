@@ -21,6 +21,12 @@ pub struct Args {
     /// Override `launch.clock` (lockstep or real-time).
     #[arg(long)]
     pub clock: Option<String>,
+    /// Serve a live Foxglove WebSocket view of the run (`launch.live`): on
+    /// ADDR, or on 127.0.0.1:8765 (this machine only) without one. Open it in
+    /// Foxglove with "Open connection", ws://ADDR.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1,
+          default_missing_value = quad_ilc_recorder::live::DEFAULT_ADDR)]
+    pub live: Option<String>,
 }
 
 /// Runs the subcommand.
@@ -34,6 +40,20 @@ pub fn run(args: Args) -> ExitCode {
             Ok(c) => cfg.launch.clock = c,
             Err(e) => return fail(e, 2),
         }
+    }
+    if let Some(addr) = &args.live {
+        cfg.launch.live = addr.clone();
+        if let Err(e) = cfg.validate() {
+            return fail(e.into(), 2);
+        }
+    }
+    if !cfg.launch.live.is_empty() && args.run.no_record {
+        return fail(
+            anyhow::anyhow!(
+                "launch.live is served by the recorder: drop --no-record to watch the run live"
+            ),
+            2,
+        );
     }
     // Refused here, in one line, before anything is started.
     let start = match &args.run.corrections {
