@@ -242,7 +242,7 @@ fn accept_loop(listener: TcpListener, shared: Arc<Shared>) {
                     .name("live-client".into())
                     .spawn(move || {
                         if let Err(e) = serve_client(stream, &s) {
-                            tracing::debug!(%peer, "live view client left: {e}");
+                            tracing::info!(%peer, "live view: a client left: {e}");
                         }
                     });
             }
