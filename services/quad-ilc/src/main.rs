@@ -28,7 +28,7 @@ enum Command {
     /// Design a periodic maneuver (the figure-eight of Section V-A by default, or a
     /// circle, Lissajous curve, waypoint spline or CSV path) and print its figures.
     #[command(
-        after_help = "Examples:\n  quad-ilc maneuver --length 4 --radius 0.75 --json\n  quad-ilc maneuver --kind circle --radius 1.0 --json\n  quad-ilc maneuver --config launch/maneuvers/slalom.toml"
+        after_help = "Example:\n  quad-ilc maneuver --length 4 --radius 0.75 --json\n  quad-ilc maneuver --kind circle --radius 1.0 --json\n  quad-ilc maneuver --config launch/maneuvers/slalom.toml"
     )]
     Maneuver(Box<cmd::maneuver::Args>),
     /// Run the learning experiment in one process (the deterministic reference).
