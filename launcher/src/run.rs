@@ -140,6 +140,12 @@ fn run_pipeline(
         if l.record { ", with the recorder" } else { "" },
         spec.logs.display()
     ));
+    if l.record && !l.cfg.launch.live.is_empty() {
+        follow.progress.println(&format!(
+            "live view: ws://{} (Foxglove or Lichtblick: Open connection, Foxglove WebSocket; layout docs/foxglove-live-layout.json)",
+            l.cfg.launch.live
+        ));
+    }
     if follow.operator.is_some() {
         follow.progress.println(
             "operator keys (then Enter): s start, a abort, l land, q quit; \
