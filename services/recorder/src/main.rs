@@ -162,6 +162,7 @@ fn run(
                     nominal_period_s: Maneuver::design(&cfg.maneuver)?.period(),
                     nominal_path: meta.nominal_path.clone(),
                     wall_clock: meta.wall_clock,
+                    pose_every: meta.pose_every,
                 },
             )?;
             tracing::info!(

@@ -149,29 +149,32 @@ impl FourierPath {
                 ),
             ));
         }
+        // Normal equations, accumulated row by row: (2N+1)² memory whatever
+        // the number of samples.
         let cols = 2 * n + 1;
-        let mut a = DMatrix::<f64>::zeros(rows.len(), cols);
-        for (r, s) in rows.iter().enumerate() {
+        let mut ata = DMatrix::<f64>::zeros(cols, cols);
+        let mut atb = DMatrix::<f64>::zeros(cols, 3);
+        let mut row = DVector::<f64>::zeros(cols);
+        for s in rows {
             let sigma = (s[0] - t0) / period;
-            a[(r, 0)] = 1.0;
+            row[0] = 1.0;
             for k in 1..=n {
                 let (sn, cs) = (TAU * k as f64 * sigma).sin_cos();
-                a[(r, 2 * k - 1)] = cs;
-                a[(r, 2 * k)] = sn;
+                row[2 * k - 1] = cs;
+                row[2 * k] = sn;
+            }
+            ata.ger(1.0, &row, &row, 1.0);
+            for axis in 0..3 {
+                for c in 0..cols {
+                    atb[(c, axis)] += row[c] * s[axis + 1];
+                }
             }
         }
-        let svd = a.clone().svd(true, true);
-        let mut coef = [
-            DVector::zeros(cols),
-            DVector::zeros(cols),
-            DVector::zeros(cols),
-        ];
-        for (axis, c) in coef.iter_mut().enumerate() {
-            let b = DVector::from_iterator(rows.len(), rows.iter().map(|s| s[axis + 1]));
-            *c = svd
-                .solve(&b, 1e-12)
-                .map_err(|e| ManeuverError::invalid("path", format!("cannot be fitted: {e}")))?;
-        }
+        let solved = ata
+            .svd(true, true)
+            .solve(&atb, 1e-12)
+            .map_err(|e| ManeuverError::invalid("path", format!("cannot be fitted: {e}")))?;
+        let coef: [DVector<f64>; 3] = [0, 1, 2].map(|axis| solved.column(axis).into_owned());
         let path = Self {
             mean: Vec3::new(coef[0][0], coef[1][0], coef[2][0]),
             terms: (1..=n)

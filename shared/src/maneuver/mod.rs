@@ -153,7 +153,16 @@ impl Maneuver {
                     }
                     Shape::FigureEight(_) => unreachable!("handled above"),
                 };
-                let t = timing::fastest_period(|s| unit.eval(s), unit.joints(), &bounds)?;
+                // With a given period the fastest one is only reported: a path
+                // too still to bound its period can still be flown at one.
+                let t = match (
+                    timing::fastest_period(|s| unit.eval(s), unit.joints(), &bounds),
+                    params.period_s,
+                ) {
+                    (Ok(t), _) => t,
+                    (Err(_), Some(_)) => f64::NAN,
+                    (Err(e), None) => return Err(e),
+                };
                 (Path::Unit(unit), t)
             }
         };
@@ -203,7 +212,8 @@ impl Maneuver {
         {
             // The figure-eight at its own period sits at its bounds by design;
             // only a shorter period breaks them.
-            let eight_ok = matches!(m.path, Path::Eight { lambda, .. } if lambda <= 1.0 + 1e-9);
+            let eight_ok =
+                matches!(m.path, Path::Eight { lambda, .. } if (lambda - 1.0).abs() <= 1e-9);
             if !eight_ok {
                 return Err(ManeuverError::PeriodInfeasible {
                     period_s: p,

@@ -448,15 +448,57 @@ impl ManeuverParams {
     /// of the file's name). Corrections files carry it; a correction is flown
     /// only on the maneuver it was learnt on.
     pub fn identity(&self) -> String {
-        let mut text = String::new();
+        // A canonical text of its own (not a TOML writer's formatting, which
+        // may change): keys sorted, numbers by their bits. The fit tolerance
+        // is left out: it refuses files, it does not change the path.
+        fn canonical(v: &toml::Value, out: &mut String) {
+            match v {
+                toml::Value::Float(f) => {
+                    let _ = write!(out, "f{:016x}", f.to_bits());
+                }
+                toml::Value::Integer(i) => {
+                    let _ = write!(out, "i{i}");
+                }
+                toml::Value::String(s) => {
+                    let _ = write!(out, "s{}:{s}", s.len());
+                }
+                toml::Value::Boolean(b) => {
+                    let _ = write!(out, "b{b}");
+                }
+                toml::Value::Array(a) => {
+                    out.push('[');
+                    for x in a {
+                        canonical(x, out);
+                        out.push(',');
+                    }
+                    out.push(']');
+                }
+                toml::Value::Table(t) => {
+                    out.push('{');
+                    for (k, x) in t {
+                        let _ = write!(out, "{k}=");
+                        canonical(x, out);
+                        out.push(';');
+                    }
+                    out.push('}');
+                }
+                toml::Value::Datetime(d) => {
+                    let _ = write!(out, "d{d}");
+                }
+            }
+        }
         let mut t = self.to_table();
+        t.remove("fit_tolerance_m");
+        let mut text = String::new();
         if let Shape::File(f) = &self.shape {
             t.remove("path");
             for s in &f.samples {
                 let _ = writeln!(text, "{:?}", s.map(f64::to_bits));
             }
         }
-        text.insert_str(0, &toml::to_string(&t).unwrap_or_default());
+        let mut head = String::new();
+        canonical(&toml::Value::Table(t), &mut head);
+        text.insert_str(0, &head);
         let mut h: u64 = 0xcbf2_9ce4_8422_2325;
         for b in text.bytes() {
             h ^= u64::from(b);
@@ -464,6 +506,16 @@ impl ManeuverParams {
         }
         format!("{h:016x}")
     }
+}
+
+/// A TOML error in one line, the key it names included.
+fn one_line(e: &toml::de::Error) -> String {
+    e.to_string()
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 impl Serialize for ManeuverParams {
@@ -492,7 +544,8 @@ impl<'de> Deserialize<'de> for ManeuverParams {
                 b.insert(k.into(), v);
             }
         }
-        let bounds = InputBounds::deserialize(toml::Value::Table(b)).map_err(D::Error::custom)?;
+        let bounds = InputBounds::deserialize(toml::Value::Table(b))
+            .map_err(|e| D::Error::custom(one_line(&e)))?;
         let period_s = t
             .remove("period_s")
             .map(f64::deserialize)
@@ -500,7 +553,7 @@ impl<'de> Deserialize<'de> for ManeuverParams {
             .map_err(|e| D::Error::custom(format!("period_s: {e}")))?;
         let rest = toml::Value::Table(t);
         let in_kind = |e: toml::de::Error| {
-            D::Error::custom(format!("{} (kind = \"{}\")", e.message(), kind.name()))
+            D::Error::custom(format!("{} (kind = \"{}\")", one_line(&e), kind.name()))
         };
         let shape = match kind {
             ManeuverKind::FigureEight => Shape::FigureEight(rest.try_into().map_err(in_kind)?),
@@ -544,6 +597,9 @@ mod tests {
         assert!(e.contains("kind = \"circle\""), "{e}");
         let e = parse("kind = \"spiral\"\n").unwrap_err();
         assert!(e.contains("kind must be one of"), "{e}");
+        // A malformed value names its key, in one line.
+        let e = parse("kind = \"circle\"\ncenter_m = [0.0, 0.0]\n").unwrap_err();
+        assert!(e.contains("center_m") && !e.contains('\n'), "{e}");
     }
 
     #[test]

@@ -19,6 +19,10 @@ use nalgebra::DMatrix;
 /// Points closer than this to their predecessor count as repeated, m.
 pub const MIN_SEGMENT_M: f64 = 1e-3;
 
+/// Most points a list may have (the spline is solved as one dense system of
+/// 8 unknowns per point).
+pub const MAX_POINTS: usize = 256;
+
 /// Degree 7: eight coefficients per segment and axis.
 const COEFFS: usize = 8;
 
@@ -46,6 +50,14 @@ impl PeriodicSpline {
             return Err(ManeuverError::invalid(
                 "points_m",
                 format!("needs at least 3 points (got {n})"),
+            ));
+        }
+        if n > MAX_POINTS {
+            return Err(ManeuverError::invalid(
+                "points_m",
+                format!(
+                    "has {n} points, more than {MAX_POINTS}: use kind = \"file\" for a dense path"
+                ),
             ));
         }
         if let Some(i) = pts.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
@@ -149,7 +161,19 @@ impl PeriodicSpline {
                 c
             })
             .collect();
-        Ok(Self { knots, coeffs })
+        let spline = Self { knots, coeffs };
+        // A badly conditioned system (very unequal neighbouring segments)
+        // can miss its own points: refuse rather than fly it.
+        for i in 0..n {
+            let miss = (spline.eval(spline.knots[i])[0] - point(i)).norm();
+            if miss >= 1e-6 || miss.is_nan() {
+                return Err(ManeuverError::invalid(
+                    "points_m",
+                    format!("admit no accurate spline (it misses point {i} by {miss:.2e} m): make neighbouring distances (or speed_mps hints) less unequal"),
+                ));
+            }
+        }
+        Ok(spline)
     }
 
     /// Start of each segment in `σ` (the waypoints' times over the period).
@@ -223,6 +247,19 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("at least 3"));
+        let many = WaypointsShape {
+            points_m: (0..300)
+                .map(|i| {
+                    let a = i as f64 * std::f64::consts::TAU / 300.0;
+                    [a.cos(), a.sin(), 1.5]
+                })
+                .collect(),
+            speed_mps: vec![],
+        };
+        assert!(PeriodicSpline::through(&many)
+            .unwrap_err()
+            .to_string()
+            .contains("more than 256"));
         let mut closed = WaypointsShape::default();
         closed.points_m.push(closed.points_m[0]);
         let e = PeriodicSpline::through(&closed).unwrap_err().to_string();

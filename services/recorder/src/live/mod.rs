@@ -11,7 +11,7 @@
 //!
 //! | topic | schema | rate |
 //! |---|---|---|
-//! | `/vehicle/pose` | `foxglove.PoseInFrame` | 50 Hz (the recording's pose ticks) |
+//! | `/vehicle/pose` | `foxglove.PoseInFrame` | the recording's pose ticks (`[recording] pose_rate_hz`, default 50 Hz) |
 //! | `/setpoint/pose` | `foxglove.PoseInFrame` | 50 Hz |
 //! | `/setpoint` | `quad_ilc.SetpointSample` (tracking error and its norm, phase, λ) | 50 Hz |
 //! | `/learner/status` | `quad_ilc.LearnerStatus` (coefficient norms per harmonic) | one per period |
@@ -63,6 +63,9 @@ pub struct LiveMeta {
     /// Real time: the monotonic-clock stamps are kept (lockstep: zeroed, as
     /// in the recording).
     pub wall_clock: bool,
+    /// The recording's pose ticks (`[recording] pose_rate_hz`): every this
+    /// many ticks; 0 (no poses recorded): [`POSE_RATE_HZ`].
+    pub pose_every: u64,
 }
 
 enum Item {
@@ -197,7 +200,10 @@ impl LiveView {
         let server = Arc::new(server);
         let port = server.local_addr().port();
         let (tx, rx) = sync_channel(QUEUE);
-        let every = (meta.control_rate_hz / POSE_RATE_HZ).round().max(1.0) as u64;
+        let every = match meta.pose_every {
+            0 => (meta.control_rate_hz / POSE_RATE_HZ).round().max(1.0) as u64,
+            n => n,
+        };
         let scene_every = (meta.control_rate_hz / SCENE_RATE_HZ).round().max(1.0) as u64;
         let state = Worker {
             server: server.clone(),

@@ -34,6 +34,8 @@ pub const SUBPROTOCOLS: [&str; 2] = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
 pub const CLIENT_QUEUE: usize = 1024;
 /// A client whose socket takes nothing for this long is disconnected.
 pub const WRITE_TIMEOUT: Duration = Duration::from_secs(2);
+/// Most clients served at once; more are refused at the handshake.
+pub const MAX_CLIENTS: usize = 16;
 /// How long a client thread waits for outgoing messages between reads.
 const POLL: Duration = Duration::from_millis(10);
 
@@ -237,6 +239,16 @@ fn accept_loop(listener: TcpListener, shared: Arc<Shared>) {
     while !shared.stop.load(Ordering::Relaxed) {
         match listener.accept() {
             Ok((stream, peer)) => {
+                let connected = {
+                    let mut clients = shared.clients.lock().expect("not poisoned");
+                    clients.retain(|c| c.alive.load(Ordering::Relaxed));
+                    clients.len()
+                };
+                if connected >= MAX_CLIENTS {
+                    tracing::warn!(%peer, "live view: {MAX_CLIENTS} clients already, refused");
+                    drop(stream);
+                    continue;
+                }
                 let s = shared.clone();
                 let _ = std::thread::Builder::new()
                     .name("live-client".into())
