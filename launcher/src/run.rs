@@ -119,7 +119,7 @@ pub fn launch(l: &Launch) -> anyhow::Result<Outcome> {
         run_pipeline(l, &spec, &transport, &out, &mut follow)
     };
     if let Err(e) = cleanup_stale(&l.prefix) {
-        eprintln!("warning: cleanup of {}: {e}", l.prefix);
+        quad_ilc_outputs::say!("warning: cleanup of {}: {e}", l.prefix);
     }
     outcome
 }
@@ -195,7 +195,7 @@ fn run_pipeline(
                 follow.interrupted()
             });
         if !recording_complete {
-            eprintln!(
+            quad_ilc_outputs::say!(
                 "warning: the recorder did not complete the recording (see {})",
                 spec.logs.join("recorder.log").display()
             );
@@ -214,11 +214,11 @@ fn run_pipeline(
         match (written, finished && recording_complete) {
             (Ok(()), _) => {}
             (Err(e), true) => return Err(e.context("writing the run's outputs")),
-            (Err(e), false) => eprintln!("warning: outputs of the stopped run: {e:#}"),
+            (Err(e), false) => quad_ilc_outputs::say!("warning: outputs of the stopped run: {e:#}"),
         }
     }
     if finished {
-        eprintln!(
+        quad_ilc_outputs::say!(
             "done: {} iterations, {}; summary in {}",
             follow.records.len(),
             follow.log.outcome_text().unwrap_or_default(),

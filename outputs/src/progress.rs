@@ -9,6 +9,17 @@ use quad_ilc_core::msg::{Event, LearnerStatus};
 use quad_ilc_recorder::max_norm;
 use std::io::IsTerminal;
 
+/// `eprintln!` that never panics: a line to stderr, a failed write ignored.
+/// Progress output never decides a run: with stderr closed (`… 2>&1 | head
+/// -1`), the run goes on and writes its results.
+#[macro_export]
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
+    }};
+}
+
 /// The progress display of one run.
 #[derive(Debug)]
 pub struct Progress {
@@ -49,7 +60,7 @@ impl Progress {
     pub fn println(&self, line: &str) {
         match &self.bar {
             Some(bar) => bar.println(line),
-            None => eprintln!("{line}"),
+            None => crate::say!("{line}"),
         }
     }
 
@@ -69,9 +80,12 @@ impl Progress {
                         100.0 * s.peak_error_m
                     ));
                 }
-                None => eprintln!(
+                None => crate::say!(
                     "iteration {:3}  λ {:.2}  max|E| {:8.4} m  peak {:8.4} m{guard}",
-                    s.iteration, s.lambda, max, s.peak_error_m
+                    s.iteration,
+                    s.lambda,
+                    max,
+                    s.peak_error_m
                 ),
             }
         }

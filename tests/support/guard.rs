@@ -75,6 +75,26 @@ impl Guard {
         )
     }
 
+    /// Reads the piped stderr up to its first newline, then closes it (as
+    /// `… 2>&1 | head -1` does); returns that line.
+    pub fn close_stderr_after_first_line(&mut self) -> String {
+        let mut pipe = self
+            .child()
+            .stderr
+            .take()
+            .expect("stderr piped and not taken");
+        let mut line = Vec::new();
+        let mut byte = [0u8; 1];
+        while let Ok(1) = pipe.read(&mut byte) {
+            if byte[0] == b'\n' {
+                break;
+            }
+            line.push(byte[0]);
+        }
+        drop(pipe);
+        String::from_utf8_lossy(&line).into_owned()
+    }
+
     /// The lines of the piped stdout.
     pub fn stdout_lines(&mut self) -> Lines {
         Lines::read(

@@ -22,12 +22,12 @@ pub fn run(args: Args) -> ExitCode {
     match compare(&args.runs, &args.out) {
         Ok((runs, _)) => {
             for r in compare::unknown(&runs) {
-                eprintln!(
+                quad_ilc_outputs::say!(
                     "warning: the maneuver of {} is unknown (summary.json without `maneuver`, no config.toml)",
                     r.dir.display()
                 );
             }
-            eprintln!(
+            quad_ilc_outputs::say!(
                 "outputs in {}: {}, {s}.svg, {s}.png",
                 args.out.display(),
                 compare::TABLE_FILE,
@@ -36,7 +36,7 @@ pub fn run(args: Args) -> ExitCode {
             ExitCode::SUCCESS
         }
         Err(e) => {
-            eprintln!("error: {e}");
+            quad_ilc_outputs::say!("error: {e}");
             ExitCode::from(e.exit_code())
         }
     }

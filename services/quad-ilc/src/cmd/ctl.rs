@@ -40,11 +40,11 @@ pub fn run(args: Args) -> ExitCode {
     let wait = Duration::from_secs_f64(args.wait.clamp(0.0, 3600.0));
     match quad_ilc_launcher::operator::send_once(&args.prefix, command, wait) {
         Ok(phase) => {
-            eprintln!("{command:?} acknowledged by {}: phase {phase}", args.prefix);
+            quad_ilc_outputs::say!("{command:?} acknowledged by {}: phase {phase}", args.prefix);
             ExitCode::SUCCESS
         }
         Err(e) => {
-            eprintln!("error: {e:#}");
+            quad_ilc_outputs::say!("error: {e:#}");
             ExitCode::from(1)
         }
     }

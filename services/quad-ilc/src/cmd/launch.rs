@@ -80,7 +80,7 @@ pub fn run(args: Args) -> ExitCode {
     match launch(&run) {
         Ok(Outcome::Finished) => ExitCode::SUCCESS,
         Ok(Outcome::Interrupted) => {
-            eprintln!("interrupted: all processes stopped");
+            quad_ilc_outputs::say!("interrupted: all processes stopped");
             ExitCode::from(130)
         }
         Err(e) => fail(e, 1),

@@ -38,6 +38,6 @@ pub struct RunArgs {
 
 /// Prints `error: …` (one line) and returns exit code `code`.
 pub fn fail(e: anyhow::Error, code: u8) -> ExitCode {
-    eprintln!("error: {e:#}");
+    quad_ilc_outputs::say!("error: {e:#}");
     ExitCode::from(code)
 }

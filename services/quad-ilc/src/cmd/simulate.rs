@@ -90,13 +90,13 @@ pub fn run(args: Args) -> ExitCode {
         return fail(e, 1);
     }
     if out.transitions.is_empty() {
-        eprintln!(
+        quad_ilc_outputs::say!(
             "warning: the mission never left preflight; missing: {}",
             out.preflight.missing().join(", ")
         );
     }
     if !out.finished {
-        eprintln!(
+        quad_ilc_outputs::say!(
             "warning: the schedule did not complete ({:.1} s simulated, {})",
             out.sim_time_s,
             mission
@@ -104,7 +104,7 @@ pub fn run(args: Args) -> ExitCode {
                 .unwrap_or_else(|| "time limit reached in the air".into())
         );
     } else if let Some(outcome) = mission.outcome_text() {
-        eprintln!("mission {outcome} after {:.1} s simulated", out.sim_time_s);
+        quad_ilc_outputs::say!("mission {outcome} after {:.1} s simulated", out.sim_time_s);
     }
     if let Some(recording) = recording {
         let recorded = match recording.finish() {
@@ -151,6 +151,6 @@ pub fn run(args: Args) -> ExitCode {
         }
         (false, false) => "summary.json, report.md, corrections.toml, recording.mcap, figures/",
     };
-    eprintln!("outputs in {}: {files}", args.run.out.display());
+    quad_ilc_outputs::say!("outputs in {}: {files}", args.run.out.display());
     ExitCode::SUCCESS
 }
