@@ -844,13 +844,7 @@ impl FigureEight {
     /// acceleration by `λ²` and the jerk by `λ³`. `λ = 1` is the nominal speed; the
     /// paper learns at `λ < 1` first.
     pub fn sample_scaled(&self, t: f64, lambda: f64) -> TrajectorySample {
-        let s = self.sample(lambda * t);
-        TrajectorySample {
-            position: s.position,
-            velocity: s.velocity * lambda,
-            acceleration: s.acceleration * (lambda * lambda),
-            jerk: s.jerk * (lambda * lambda * lambda),
-        }
+        self.sample(lambda * t).time_scaled(lambda)
     }
 
     /// The inputs needed to fly a sample, by differential flatness of (1)–(2):

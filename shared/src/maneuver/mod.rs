@@ -329,16 +329,7 @@ impl Maneuver {
                     eight.sample_scaled(t, *lambda)
                 }
             }
-            Path::Unit(u) => {
-                let d = u.eval(self.sigma(t));
-                let inv = 1.0 / self.period;
-                TrajectorySample {
-                    position: d[0],
-                    velocity: d[1] * inv,
-                    acceleration: d[2] * (inv * inv),
-                    jerk: d[3] * (inv * inv * inv),
-                }
-            }
+            Path::Unit(u) => TrajectorySample::of_unit(&u.eval(self.sigma(t)), self.period),
         }
     }
 
@@ -375,13 +366,7 @@ impl Maneuver {
     /// period is `T/λ`. By the chain rule the velocity is scaled by `λ`, the
     /// acceleration by `λ²` and the jerk by `λ³`.
     pub fn sample_scaled(&self, t: f64, lambda: f64) -> TrajectorySample {
-        let s = self.sample(lambda * t);
-        TrajectorySample {
-            position: s.position,
-            velocity: s.velocity * lambda,
-            acceleration: s.acceleration * (lambda * lambda),
-            jerk: s.jerk * (lambda * lambda * lambda),
-        }
+        self.sample(lambda * t).time_scaled(lambda)
     }
 
     /// The inputs needed to fly a sample (see [`FigureEight::inputs`]):
@@ -422,6 +407,31 @@ pub struct TrajectorySample {
     pub acceleration: Vec3,
     /// Jerk, m/s³.
     pub jerk: Vec3,
+}
+
+impl TrajectorySample {
+    /// The sample of `p*_λ` at the time whose `p*` sample this is, eqs.
+    /// (25)–(27): velocity by `λ`, acceleration by `λ²`, jerk by `λ³`.
+    pub fn time_scaled(self, lambda: f64) -> Self {
+        Self {
+            position: self.position,
+            velocity: self.velocity * lambda,
+            acceleration: self.acceleration * (lambda * lambda),
+            jerk: self.jerk * (lambda * lambda * lambda),
+        }
+    }
+
+    /// The sample of a path of shape `q(σ)` (position and derivatives with
+    /// respect to `σ`, `d`) flown at `period`: the k-th derivative over `Tᵏ`.
+    pub fn of_unit(d: &[Vec3; 5], period: f64) -> Self {
+        let inv = 1.0 / period;
+        Self {
+            position: d[0],
+            velocity: d[1] * inv,
+            acceleration: d[2] * (inv * inv),
+            jerk: d[3] * (inv * inv * inv),
+        }
+    }
 }
 
 /// Why a maneuver could not be designed. The message is one line and names the

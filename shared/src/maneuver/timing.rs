@@ -258,13 +258,7 @@ pub fn fastest_period(
         let q = &q;
         move |t: f64| {
             let s = (t / period).rem_euclid(1.0);
-            let d = q(if s >= 1.0 { 0.0 } else { s });
-            TrajectorySample {
-                position: d[0],
-                velocity: d[1] / period,
-                acceleration: d[2] / (period * period),
-                jerk: d[3] / (period * period * period),
-            }
+            TrajectorySample::of_unit(&q(if s >= 1.0 { 0.0 } else { s }), period)
         }
     };
     let mut step = 1e-9;
