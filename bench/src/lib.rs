@@ -30,7 +30,7 @@ pub mod report;
 pub mod stats;
 pub mod udp;
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use quad_ilc_core::config::{ClockMode, Config};
 use quad_ilc_launcher::config::{self as run_config, unique_prefix, RESOLVED_FILE};
 use std::path::{Path, PathBuf};
@@ -40,11 +40,11 @@ use std::time::Duration;
 /// Arguments of `quad-ilc bench`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Measured time of each series, s (after the warm-up).
-    #[arg(long, default_value_t = 10.0)]
+    /// Measured time of each series, s (after the warm-up; 0 < s ≤ 3600).
+    #[arg(long, default_value_t = 10.0, value_parser = |s: &str| number(s, 0.0, 3600.0, false, "s"))]
     pub duration: f64,
     /// Control rate, Hz (10–10000); mocap frames come at the same rate.
-    #[arg(long, default_value_t = 200.0)]
+    #[arg(long, default_value_t = 200.0, value_parser = |s: &str| number(s, 10.0, 10_000.0, true, "Hz"))]
     pub rate: f64,
     /// Output folder: bench.json, latency.svg/png, hops.svg/png, logs/, latency/, udp/.
     #[arg(long)]
@@ -82,20 +82,20 @@ pub struct Args {
     /// Run the critical chain (and the UDP relays, and the pong) under
     /// SCHED_FIFO at this priority (1–99); 0: the normal scheduler. Needs
     /// CAP_SYS_NICE or an RLIMIT_RTPRIO that allows it.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]
     pub fifo: u8,
-    /// Warm-up before each measured series, s.
-    #[arg(long, default_value_t = 1.0)]
+    /// Warm-up before each measured series, s (0–60).
+    #[arg(long, default_value_t = 1.0, value_parser = |s: &str| number(s, 0.0, 60.0, true, "s"))]
     pub warmup: f64,
-    /// Duration of the back-to-back ping-pong, s.
-    #[arg(long, default_value_t = 2.0)]
+    /// Duration of the back-to-back ping-pong, s (0–600).
+    #[arg(long, default_value_t = 2.0, value_parser = |s: &str| number(s, 0.0, 600.0, true, "s"))]
     pub hot_duration: f64,
     /// Experiment configuration the pipeline flies (default: the built-in
     /// defaults); its rates and clock are overridden.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// iceoryx2 prefix of this run (default: unique).
-    #[arg(long)]
+    #[arg(long, value_parser = quad_ilc_kit::parse_prefix)]
     pub prefix: Option<String>,
 }
 
@@ -253,7 +253,7 @@ pub fn run(args: Args) -> ExitCode {
 pub struct HelperArgs {
     /// The bench's prefix: the iceoryx2 prefix of the ping-pong, and the run
     /// marker by which the bench finds the process in /proc.
-    #[arg(long)]
+    #[arg(long, value_parser = quad_ilc_kit::parse_prefix)]
     pub prefix: String,
     /// Before blocking, poll for up to this long, µs.
     #[arg(long, default_value_t = 0)]
@@ -291,8 +291,19 @@ pub fn helper_main<A: clap::Args>(body: fn(A) -> anyhow::Result<()>) -> ExitCode
     exit(quad_ilc_kit::exit_with_parent().and_then(|()| body(args)))
 }
 
-/// The exit of a bench process: 0, 130 after Ctrl-C, 1 otherwise (with one
-/// `error:` line).
+/// A number of `unit` within `lo..=hi` (`lo` excluded unless `with_lo`):
+/// the value parser of the bench's numeric flags (a bad one exits 2).
+fn number(s: &str, lo: f64, hi: f64, with_lo: bool, unit: &str) -> Result<f64, String> {
+    let open = if with_lo { "[" } else { "(" };
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v <= hi && (v > lo || (with_lo && v == lo)) => Ok(v),
+        Ok(v) => Err(format!("must be within {open}{lo}, {hi}] {unit} (got {v})")),
+        Err(_) => Err(format!("expected a number of {unit}, got {s:?}")),
+    }
+}
+
+/// The exit of a bench process: 0, 128 + n after signal n (130 for Ctrl-C), 2
+/// for a bad argument, 1 otherwise (with one `error:` line).
 pub fn exit(result: anyhow::Result<()>) -> ExitCode {
     // Installs the SIGINT/SIGTERM handlers on first use.
     quad_ilc_transport::shutdown_requested();
@@ -301,9 +312,9 @@ pub fn exit(result: anyhow::Result<()>) -> ExitCode {
         Err(e) => {
             eprintln!("error: {e:#}");
             if quad_ilc_transport::shutdown_requested() {
-                ExitCode::from(130)
+                ExitCode::from(quad_ilc_transport::signal_exit_code())
             } else {
-                ExitCode::FAILURE
+                ExitCode::from(quad_ilc_kit::exit_code(&e))
             }
         }
     }
@@ -313,36 +324,30 @@ const PROCESS_NAMES: [&str; 5] = pipeline::PROCESSES;
 
 fn plan(args: &Args) -> anyhow::Result<Plan> {
     let out = args.out.clone();
-    if !(10.0..=10_000.0).contains(&args.rate) {
-        bail!("--rate must be within 10..=10000 Hz (got {})", args.rate);
-    }
-    if !(args.duration > 0.0 && args.duration <= 3600.0) {
-        bail!(
-            "--duration must be within (0, 3600] s (got {})",
-            args.duration
-        );
-    }
-    if !(0.0..=60.0).contains(&args.warmup) || !(0.0..=600.0).contains(&args.hot_duration) {
-        bail!("--warmup must be within 0..=60 s and --hot-duration within 0..=600 s");
+    // --rate, --duration, --warmup, --hot-duration and --fifo are checked by
+    // their parsers (exit 2); what is left is checked here, also exit 2.
+    let usage = |m: String| anyhow::Error::new(quad_ilc_kit::UsageError(m));
+    if out.exists() && !out.is_dir() {
+        return Err(usage(format!(
+            "--out {} is a file, not a folder",
+            out.display()
+        )));
     }
     if let Some(p) = args
         .spin_processes
         .iter()
         .find(|p| !PROCESS_NAMES.contains(&p.as_str()))
     {
-        bail!(
+        return Err(usage(format!(
             "--spin-processes: unknown process '{p}' (known: {})",
             PROCESS_NAMES.join(", ")
-        );
+        )));
     }
     if args.pin && args.placement != Placement::Free && args.placement != Placement::Spread {
-        bail!(
+        return Err(usage(format!(
             "--pin is --placement spread; it contradicts --placement {}",
             args.placement.name()
-        );
-    }
-    if args.fifo > 99 {
-        bail!("--fifo must be within 0..=99 (got {})", args.fifo);
+        )));
     }
     let placement = if args.pin {
         Placement::Spread

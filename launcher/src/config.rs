@@ -13,7 +13,7 @@ pub const RESOLVED_FILE: &str = "config.toml";
 
 /// Reads and validates a configuration file; errors are one line.
 pub fn load(path: &Path) -> anyhow::Result<Config> {
-    let text = std::fs::read_to_string(path)
+    let text = quad_ilc_kit::read_text_file(path)
         .with_context(|| format!("cannot read config {}", path.display()))?;
     Ok(quad_ilc_kit::config_from_text(&text, path)?)
 }

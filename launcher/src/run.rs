@@ -342,12 +342,16 @@ impl Follow<'_, '_, '_> {
             if wake.shutdown() {
                 return Ok(Outcome::Interrupted);
             }
+            // The mission ends the run at launch.max_duration_s (exit, land:
+            // a clean end, rc 0); this watchdog only catches a mission that
+            // does not land after it.
+            let allowance = quad_ilc_core::experiment::LANDING_ALLOWANCE_S;
             if cfg.launch.max_duration_s > 0.0
                 && cfg.launch.clock == ClockMode::RealTime
-                && started.elapsed().as_secs_f64() > cfg.launch.max_duration_s + 20.0
+                && started.elapsed().as_secs_f64() > cfg.launch.max_duration_s + allowance
             {
                 bail!(
-                    "the run exceeded launch.max_duration_s = {} s",
+                    "the mission did not land within {allowance} s of launch.max_duration_s = {} s",
                     cfg.launch.max_duration_s
                 );
             }

@@ -24,6 +24,7 @@ pub mod figures;
 pub mod markdown;
 pub mod mission;
 pub mod progress;
+pub mod run_folder;
 
 use anyhow::Context;
 pub use mission::{MissionLog, PhaseSpan};
@@ -127,9 +128,7 @@ pub fn write_summary(
         phases: mission.spans(),
         outcome: mission.outcome_text(),
     })?;
-    std::fs::write(&path, text + "\n")
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
+    run_folder::write_atomic(&path, (text + "\n").as_bytes())
 }
 
 /// The set-point samples of one measured period.
@@ -333,17 +332,14 @@ pub fn write_outputs(
     let correction = final_correction(collector, start, info.cfg, &maneuver);
     let path = out.join(corrections::FILE);
     let model = collector.records.iter().rev().find_map(|r| r.model);
-    quad_ilc_kit::corrections::save(
-        &CorrectionsFile::new(&correction, &maneuver).with_model(model),
-        &path,
-    )
-    .map_err(|e| anyhow::anyhow!(e))?;
+    let file = CorrectionsFile::new(&correction, &maneuver).with_model(model);
+    run_folder::write_atomic(&path, file.to_toml().as_bytes())?;
     written.push(path);
     let figs = figures::write_all(&out.join("figures"), info, collector, &maneuver)
         .context("drawing the figures")?;
     let report = markdown::report(info, collector, &maneuver, &correction, &figs, out);
     let path = out.join("report.md");
-    std::fs::write(&path, report).with_context(|| format!("cannot write {}", path.display()))?;
+    run_folder::write_atomic(&path, report.as_bytes())?;
     written.extend(figs);
     written.push(path);
     Ok(written)

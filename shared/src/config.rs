@@ -186,7 +186,12 @@ pub struct LaunchConfig {
     pub mocap_source: String,
     /// iceoryx2 service-name prefix; empty: a unique one per run.
     pub prefix: String,
-    /// Stop after this much experiment time even if the schedule is not done, s; 0: no limit.
+    /// End the run after this much experiment time even if the schedule is
+    /// not done, s; 0: no limit but the schedule's own guard (twice its
+    /// nominal time plus the flight phases, from the take-off). At the limit
+    /// the mission leaves the maneuver and lands (on the ground it just
+    /// stops); the outcome is "time limit", the results are written and the
+    /// exit status is 0 — the same in both clocks and in `simulate`.
     pub max_duration_s: f64,
     /// Staleness watchdog of every stage, s: a missing input for this long is reported.
     pub stale_timeout_s: f64,
@@ -216,6 +221,33 @@ impl Default for LaunchConfig {
             lockstep_timeout_s: 10.0,
             live: String::new(),
         }
+    }
+}
+
+/// Longest prefix a run may have, characters (the node and service names
+/// built from it stay well inside iceoryx2's limits).
+pub const MAX_PREFIX_LEN: usize = 64;
+
+/// Checks a run's iceoryx2 prefix (`launch.prefix`, `--prefix`): 1–64
+/// characters of `A–Z a–z 0–9 . _ -`, not starting with `.` or `-` — a
+/// prefix names one run, not a path (no `/`, no `..`, no spaces).
+pub fn check_prefix(s: &str) -> Result<(), String> {
+    let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-');
+    let n = s.chars().count();
+    if s.is_empty() {
+        Err("a prefix must not be empty".into())
+    } else if n > MAX_PREFIX_LEN {
+        Err(format!(
+            "a prefix has at most {MAX_PREFIX_LEN} characters (got {n})"
+        ))
+    } else if let Some(c) = s.chars().find(|&c| !ok_char(c)) {
+        Err(format!(
+            "{s:?}: a prefix holds only letters, digits, '.', '_' and '-' (not {c:?})"
+        ))
+    } else if s.starts_with(['.', '-']) {
+        Err(format!("{s:?}: a prefix must not start with '.' or '-'"))
+    } else {
+        Ok(())
     }
 }
 
@@ -472,6 +504,12 @@ impl Config {
             stale_timeout_s: 0.001, 60.0;
             lockstep_timeout_s: 0.1, 3600.0;
         });
+        if !self.launch.prefix.is_empty() {
+            check_prefix(&self.launch.prefix).map_err(|reason| ConfigError::Invalid {
+                key: "launch.prefix".into(),
+                reason,
+            })?;
+        }
         if !self.launch.live.is_empty() && self.launch.live.parse::<std::net::SocketAddr>().is_err()
         {
             return Err(ConfigError::Invalid {
@@ -541,6 +579,20 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_prefix_names_one_run_not_a_path() {
+        for good in ["quad-ilc", "run.2", "A_b-9", &"x".repeat(MAX_PREFIX_LEN)] {
+            assert_eq!(check_prefix(good), Ok(()), "{good}");
+        }
+        let long = "x".repeat(MAX_PREFIX_LEN + 1);
+        for bad in ["", "a b", "a/b", "../x", ".x", "-x", "é", &long] {
+            let e = check_prefix(bad).unwrap_err();
+            assert!(!e.contains('\n'), "{e}");
+        }
+        let e = Config::from_toml("[launch]\nprefix = \"a/b\"\n", "p.toml").unwrap_err();
+        assert!(e.to_string().contains("launch.prefix"), "{e}");
+    }
 
     #[test]
     fn empty_file_is_the_default() {

@@ -113,13 +113,15 @@ impl ControllerStage {
     pub fn new(cfg: &Config, maneuver: Maneuver) -> Result<Self, ExperimentError> {
         let schedule = cfg.experiment.schedule();
         let nominal_period = maneuver.period();
+        let (limit_s, from_takeoff) = mission_time_limit(cfg, nominal_period);
         let mission = Mission::new(
             cfg.mission.clone(),
             &cfg.safety,
             maneuver,
             schedule.levels[0].lambda,
             None,
-        )?;
+        )?
+        .with_time_limit(limit_s, from_takeoff);
         Ok(Self {
             law: PositionController::new(cfg.controller.clone()),
             mission,
@@ -497,11 +499,28 @@ pub fn initial_position(maneuver: &Maneuver) -> Vec3 {
     Vec3::new(p.x, p.y, crate::dynamics::GROUND_Z)
 }
 
-/// Upper bound on the simulated time a schedule needs, s (a guard, with margin).
-pub fn time_limit(cfg: &Config, nominal_period: f64) -> f64 {
+/// The mission's time limit, the one of every clock and every way to run
+/// (`simulate`, `launch` in lockstep and in real time): `launch.max_duration_s`
+/// of experiment time when set; otherwise [`schedule_time_limit`] counted
+/// from the take-off (a vehicle may wait on the ground for its operator).
+/// Returns (limit s, counted from the take-off).
+pub fn mission_time_limit(cfg: &Config, nominal_period: f64) -> (f64, bool) {
     if cfg.launch.max_duration_s > 0.0 {
-        return cfg.launch.max_duration_s;
+        (cfg.launch.max_duration_s, false)
+    } else {
+        (schedule_time_limit(cfg, nominal_period), true)
     }
+}
+
+/// How long after the mission's time limit the in-process run gives up on
+/// the landing, s: the exit, the hovers and the landing take about 20 s with
+/// the default `[mission]`.
+pub const LANDING_ALLOWANCE_S: f64 = 120.0;
+
+/// Upper bound on the flight time a schedule needs, s: twice the nominal
+/// schedule (discarded measurements add periods) plus the flight phases
+/// around it. A guard against a mission that never ends, not a target.
+pub fn schedule_time_limit(cfg: &Config, nominal_period: f64) -> f64 {
     let s = cfg.experiment.schedule();
     let per_iter = (cfg.learning.settle_periods + cfg.learning.measure_periods) as f64;
     let mut t = (s.initial_settle_periods as f64 + 2.0) * nominal_period / s.levels[0].lambda;
@@ -563,7 +582,10 @@ pub fn run_in_process_with(
     if let Some(m) = model {
         learner.start_model(m);
     }
-    let limit = time_limit(cfg, maneuver.period());
+    // The mission ends itself at its time limit (and lands); this bound only
+    // stops a run whose landing never completes.
+    // (In process the take-off comes within the first second.)
+    let limit = mission_time_limit(cfg, maneuver.period()).0 + LANDING_ALLOWANCE_S;
     let mut out = RunOutput {
         records: Vec::new(),
         statuses: Vec::new(),
@@ -643,6 +665,11 @@ pub fn prepare_start(
         maneuver.period(),
         &cfg.controller.axes(),
     );
+    // The same bounds as every update of learning: a start the learner could
+    // never have produced is refused, not flown clamped at the volume wall.
+    cfg.safety
+        .check_correction(&spectrum, maneuver, lambda0)
+        .map_err(|e| ExperimentError::Corrections(format!("at λ = {lambda0}: {e}")))?;
     let mut out = crate::learning::correction_sample(&spectrum, 0, 0, lambda0, maneuver.period());
     out.header = c.header;
     Ok(out)

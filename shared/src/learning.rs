@@ -308,19 +308,64 @@ impl SafetyConfig {
 
     /// True if the set point `nominal + correction` stays within the bounds over a period.
     fn admits(&self, correction: &Spectrum, maneuver: &Maneuver, lambda: f64) -> bool {
+        self.check_correction(correction, maneuver, lambda).is_ok()
+    }
+
+    /// The bounds of learning applied to a correction from elsewhere (a
+    /// corrections file): `Ok` if `nominal + correction` at `lambda` keeps
+    /// `|p̄| ≤ max_correction_m` and stays in the flight volume over a period
+    /// (256 points, as at every update); else one line naming the axis, the
+    /// value, the limit and the largest coefficient of that axis.
+    pub fn check_correction(
+        &self,
+        correction: &Spectrum,
+        maneuver: &Maneuver,
+        lambda: f64,
+    ) -> Result<(), String> {
+        const AXES: [&str; 3] = ["x", "y", "z"];
         let period = maneuver.period() / lambda;
         let omega0 = 2.0 * PI / period;
         const SAMPLES: usize = 256;
-        (0..SAMPLES).all(|i| {
+        let largest = |a: usize| {
+            let (k, c) = correction
+                .coefficients
+                .iter()
+                .enumerate()
+                .map(|(k, c)| (k, c[a].norm()))
+                .fold((0, 0.0), |best, kc| if kc.1 > best.1 { kc } else { best });
+            format!(
+                "its largest {} coefficient: harmonic {k}, |c| = {c} m",
+                AXES[a]
+            )
+        };
+        for i in 0..SAMPLES {
             let t = period * i as f64 / SAMPLES as f64;
             let p_bar = correction.synthesize(t, omega0).0;
             let p_hat = maneuver.sample_scaled(t, lambda).position + p_bar;
-            (0..3).all(|a| {
-                p_bar[a].abs() <= self.max_correction_m
-                    && p_hat[a] >= self.volume_min_m[a]
-                    && p_hat[a] <= self.volume_max_m[a]
-            })
-        })
+            for a in 0..3 {
+                // Written so that NaN fails too.
+                if !(p_bar[a].abs() <= self.max_correction_m) {
+                    return Err(format!(
+                        "the correction reaches {} m on {} (safety.max_correction_m = {} m; {})",
+                        p_bar[a],
+                        AXES[a],
+                        self.max_correction_m,
+                        largest(a)
+                    ));
+                }
+                if !(p_hat[a] >= self.volume_min_m[a] && p_hat[a] <= self.volume_max_m[a]) {
+                    return Err(format!(
+                        "the corrected set point reaches {} = {} m, outside the flight volume {}..{} m (safety.volume_*_m; {})",
+                        AXES[a],
+                        p_hat[a],
+                        self.volume_min_m[a],
+                        self.volume_max_m[a],
+                        largest(a)
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
 }
 

@@ -283,9 +283,11 @@ pub struct MissionStatus {
     pub abort: u32,
     /// The abort's measured value (error m, coordinate m, age s, timeout s).
     pub abort_value: f64,
-    /// The abort's bound (m or s), or the axis (0 x, 1 y, 2 z) of a volume abort.
+    /// The abort's bound (m or s), or the axis (0 x, 1 y, 2 z) of a volume
+    /// abort; with outcome 3, the time limit, s.
     pub abort_limit: f64,
-    /// 0 while flying, 1 landed after the whole mission, 2 landed after an abort.
+    /// 0 while flying, 1 landed after the whole mission, 2 landed after an
+    /// abort, 3 ended by the run's time limit (landed, or never took off).
     pub outcome: u32,
     /// Always 0.
     pub reserved: u32,

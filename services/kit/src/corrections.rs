@@ -19,13 +19,8 @@ fn io_error(path: &Path, e: std::io::Error) -> CorrectionsError {
 
 /// Reads and parses a corrections file.
 pub fn load(path: &Path) -> Result<CorrectionsFile, CorrectionsError> {
-    let text = std::fs::read_to_string(path).map_err(|e| io_error(path, e))?;
+    let text = crate::read_text_file(path).map_err(|e| io_error(path, e))?;
     CorrectionsFile::parse(&text, &path.display().to_string())
-}
-
-/// Writes `file` to `path`.
-pub fn save(file: &CorrectionsFile, path: &Path) -> Result<(), CorrectionsError> {
-    std::fs::write(path, file.to_toml()).map_err(|e| io_error(path, e))
 }
 
 /// The start of a run of `cfg` from `--corrections FILE` when it is given:

@@ -24,6 +24,7 @@ use std::time::{Duration, Instant};
 pub mod corrections;
 pub mod latency;
 pub use latency::LatencyLog;
+pub use quad_ilc_transport::signal_exit_code;
 pub mod sched;
 
 pub mod topics;
@@ -39,8 +40,9 @@ pub struct CommonArgs {
     /// Experiment configuration (TOML); defaults apply to every missing key.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// iceoryx2 service-name prefix shared by the processes of one run.
-    #[arg(long, default_value = "quad-ilc")]
+    /// iceoryx2 service-name prefix shared by the processes of one run
+    /// (see [`parse_prefix`]).
+    #[arg(long, default_value = "quad-ilc", value_parser = parse_prefix)]
     pub prefix: String,
     /// Override the configuration's `launch.clock`.
     #[arg(long, value_parser = parse_clock)]
@@ -132,6 +134,48 @@ pub fn parse_seconds(s: &str) -> Result<f64, String> {
     }
 }
 
+/// A run's iceoryx2 prefix from the command line (the rule of
+/// [`quad_ilc_core::config::check_prefix`]); clap reports a bad one and exits 2.
+pub fn parse_prefix(s: &str) -> Result<String, String> {
+    quad_ilc_core::config::check_prefix(s).map(|()| s.to_owned())
+}
+
+/// A bad command-line argument found after parsing (a path that is a file
+/// where a folder is needed, …): [`exit_code`] makes it exit 2, as clap's own
+/// errors do.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct UsageError(pub String);
+
+/// Largest configuration or corrections file read, bytes (they are a few kB;
+/// the bound keeps `--config /dev/zero` from reading until memory runs out).
+pub const MAX_TEXT_FILE: u64 = 4 << 20;
+
+/// Reads the text file `path` of at most [`MAX_TEXT_FILE`] bytes.
+pub fn read_text_file(path: &Path) -> std::io::Result<String> {
+    use std::io::Read;
+    let file = std::fs::File::open(path)?;
+    if file.metadata()?.is_dir() {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::IsADirectory,
+            "is a directory",
+        ));
+    }
+    let mut bytes = Vec::new();
+    file.take(MAX_TEXT_FILE + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > MAX_TEXT_FILE {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!(
+                "larger than {} MiB: not a configuration",
+                MAX_TEXT_FILE >> 20
+            ),
+        ));
+    }
+    String::from_utf8(bytes)
+        .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "not UTF-8 text"))
+}
+
 fn parse_clock(s: &str) -> Result<ClockMode, String> {
     match s {
         "lockstep" => Ok(ClockMode::Lockstep),
@@ -144,7 +188,7 @@ fn parse_clock(s: &str) -> Result<ClockMode, String> {
 pub fn load_config(args: &CommonArgs) -> anyhow::Result<Config> {
     let mut cfg = match &args.config {
         Some(path) => {
-            let text = std::fs::read_to_string(path)
+            let text = read_text_file(path)
                 .with_context(|| format!("cannot read config {}", path.display()))?;
             config_from_text(&text, path)?
         }
@@ -192,11 +236,11 @@ pub fn init_tracing() {
         .try_init();
 }
 
-/// The exit code of a failed service: 2 when a configuration error is in the
-/// chain, 1 otherwise.
+/// The exit code of a failed service: 2 when a configuration or usage error
+/// is in the chain, 1 otherwise.
 pub fn exit_code(e: &anyhow::Error) -> u8 {
     if e.chain()
-        .any(|c| c.is::<quad_ilc_core::config::ConfigError>())
+        .any(|c| c.is::<quad_ilc_core::config::ConfigError>() || c.is::<UsageError>())
     {
         2
     } else {
@@ -412,6 +456,14 @@ pub fn exit_with_parent() -> anyhow::Result<()> {
         "the launcher (pid {pid}) is gone"
     );
     Ok(())
+}
+
+/// The live processes of the run `prefix`, as `controller (pid 4242)`: empty
+/// when no run uses it.
+pub fn live_processes(prefix: &str) -> anyhow::Result<Vec<String>> {
+    let nodes = quad_ilc_transport::live_nodes(prefix)
+        .with_context(|| format!("cannot list the processes of prefix {prefix}"))?;
+    Ok(nodes.iter().map(ToString::to_string).collect())
 }
 
 /// Opens the transport of `process` for a run with `args.prefix`.

@@ -81,18 +81,39 @@ pub fn cleanup_stale(prefix: &str) -> Result<CleanupReport> {
     Ok(report)
 }
 
-/// Process names (the part after `"{prefix}/"`) of the live nodes of `prefix`.
-///
-/// The launcher uses it to tell when every process of a run is up.
-pub fn alive_nodes(prefix: &str) -> Result<Vec<String>> {
+/// A live iceoryx2 node of a run: its process name and pid.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LiveNode {
+    /// The part after `"{prefix}/"` (`controller`, `launcher`, …).
+    pub name: String,
+    /// The process that owns it (`None` if iceoryx2 cannot tell).
+    pub pid: Option<i32>,
+}
+
+impl std::fmt::Display for LiveNode {
+    /// `controller (pid 4242)`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.pid {
+            Some(pid) => write!(f, "{} (pid {pid})", self.name),
+            None => write!(f, "{}", self.name),
+        }
+    }
+}
+
+/// The live nodes of `prefix`, sorted by name: the processes of a run that is
+/// still going (dead ones are not listed; [`cleanup_stale`] removes them).
+pub fn live_nodes(prefix: &str) -> Result<Vec<LiveNode>> {
     crate::transport::quiet_iceoryx_log();
     let node_prefix = format!("{prefix}/");
-    let mut names = Vec::new();
+    let mut nodes = Vec::new();
     Node::<ipc::Service>::list(Config::global_config(), |state| {
         if let NodeState::Alive(view) = state {
             if let Some(details) = view.details() {
                 if let Some(name) = details.name().as_str().strip_prefix(&node_prefix) {
-                    names.push(name.to_owned());
+                    nodes.push(LiveNode {
+                        name: name.to_owned(),
+                        pid: view.id().pid::<ipc::Service>().ok().map(|p| p.value()),
+                    });
                 }
             }
         }
@@ -101,6 +122,13 @@ pub fn alive_nodes(prefix: &str) -> Result<Vec<String>> {
     .map_err(|e| TransportError::Cleanup {
         detail: format!("cannot list the iceoryx2 nodes: {e:?}"),
     })?;
-    names.sort();
-    Ok(names)
+    nodes.sort_by(|a, b| a.name.cmp(&b.name).then(a.pid.cmp(&b.pid)));
+    Ok(nodes)
+}
+
+/// Process names (the part after `"{prefix}/"`) of the live nodes of `prefix`.
+///
+/// The launcher uses it to tell when every process of a run is up.
+pub fn alive_nodes(prefix: &str) -> Result<Vec<String>> {
+    Ok(live_nodes(prefix)?.into_iter().map(|n| n.name).collect())
 }

@@ -19,6 +19,15 @@ pub enum TransportError {
         /// Why it was refused.
         reason: &'static str,
     },
+    /// A live process of another program already runs under this node name:
+    /// two runs (or two copies of one service) would share a prefix.
+    #[error("'{name}' is already running (pid {pid}): another run uses this prefix; stop it or choose another prefix")]
+    NameInUse {
+        /// Node name (`{prefix}/{process}`).
+        name: String,
+        /// The process that holds it.
+        pid: i32,
+    },
     /// The iceoryx2 node of this process could not be created.
     #[error("cannot create the iceoryx2 node '{name}': {detail}")]
     Node {

@@ -8,7 +8,7 @@
 //! [`Waiter`]. All service names are `"{prefix}/{topic}"`, so two launches
 //! with different prefixes never see each other.
 //!
-//! Shutdown has one path: SIGINT and SIGTERM are caught (the handlers are
+//! Shutdown has one path: SIGINT, SIGTERM and SIGHUP are caught (the handlers are
 //! installed by [`Transport::new`]), [`Waiter::wait`] returns a [`Wake`] with
 //! [`Wake::shutdown`] set, the process leaves its loop and `Drop` releases the
 //! shared memory. Resources of processes that died without `Drop` (kill -9)
@@ -57,11 +57,11 @@ mod topic;
 mod transport;
 mod waiter;
 
-pub use cleanup::{alive_nodes, cleanup_stale, CleanupReport};
+pub use cleanup::{alive_nodes, cleanup_stale, live_nodes, CleanupReport, LiveNode};
 pub use error::{Result, TransportError};
 pub use pacer::{minimal_timer_slack, Pacer};
 pub use port::{Message, Publisher, Subscriber};
-pub use signal::shutdown_requested;
+pub use signal::{shutdown_requested, signal_exit_code, termination_signal};
 pub use topic::{Overflow, Topic, TopicOptions};
 pub use transport::{StopHandle, Transport};
 pub use waiter::{Key, Reactor, Waiter, Wake, MAX_ATTACHMENTS};

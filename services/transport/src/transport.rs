@@ -60,6 +60,19 @@ impl Transport {
             name: full_name.clone(),
             reason: "not a valid iceoryx2 node name (too long?)",
         })?;
+        // A second copy of this process on the prefix would consume its
+        // samples and break both runs: refused (another process's live node
+        // of the same name; dead ones are cleaned below).
+        let me = std::process::id() as i32;
+        if let Some(other) = crate::cleanup::live_nodes(prefix)?
+            .into_iter()
+            .find(|n| n.name == process_name && n.pid.is_some_and(|p| p != me))
+        {
+            return Err(TransportError::NameInUse {
+                name: full_name,
+                pid: other.pid.unwrap_or_default(),
+            });
+        }
         let node = NodeBuilder::new()
             .name(&node_name)
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)

@@ -151,6 +151,12 @@ pub enum Outcome {
     Completed,
     /// Landed after an abort.
     Aborted(AbortReason),
+    /// Landed (or stayed on the ground) because the run's time limit came
+    /// before the end of the schedule.
+    TimeLimit {
+        /// The limit, s of experiment time.
+        limit_s: f64,
+    },
 }
 
 impl fmt::Display for Outcome {
@@ -159,6 +165,9 @@ impl fmt::Display for Outcome {
         match self {
             Outcome::Completed => f.write_str("completed"),
             Outcome::Aborted(r) => write!(f, "aborted: {r}"),
+            Outcome::TimeLimit { limit_s } => {
+                write!(f, "time limit: stopped after {limit_s} s")
+            }
         }
     }
 }
@@ -291,6 +300,8 @@ pub enum TransitionReason {
     Abort(AbortReason),
     /// The hold after an abort is over.
     HoldDone,
+    /// The run's time limit ([`Mission::with_time_limit`]) was reached.
+    TimeLimit,
 }
 
 impl fmt::Display for TransitionReason {
@@ -306,6 +317,7 @@ impl fmt::Display for TransitionReason {
             TransitionReason::Touchdown => f.write_str("touchdown"),
             TransitionReason::Abort(r) => write!(f, "abort: {r}"),
             TransitionReason::HoldDone => f.write_str("hold done"),
+            TransitionReason::TimeLimit => f.write_str("time limit"),
         }
     }
 }
@@ -596,7 +608,13 @@ pub struct Mission {
     stopped_since: Option<f64>,
     ground: Vec3,
     start_latched: bool,
-    land_requested: bool,
+    /// Why the mission is to land early (operator, time limit), once asked.
+    land_requested: Option<TransitionReason>,
+    /// The time limit: (limit, s; counted from the take-off, not from 0).
+    time_limit: Option<(f64, bool)>,
+    /// Set when the time limit cut the mission short.
+    time_limited: bool,
+    takeoff_time: f64,
     abort: Option<AbortReason>,
     outcome: Option<Outcome>,
     learning_start: Option<f64>,
@@ -652,7 +670,10 @@ impl Mission {
             stopped_since: None,
             ground: Vec3::zeros(),
             start_latched: false,
-            land_requested: false,
+            land_requested: None,
+            time_limit: None,
+            time_limited: false,
+            takeoff_time: f64::NAN,
             abort: None,
             outcome: None,
             learning_start: None,
@@ -664,6 +685,17 @@ impl Mission {
         };
         m.maneuver_fits = m.fits(m.corrections.target());
         Ok(m)
+    }
+
+    /// Ends the mission at `limit_s` of experiment time (counted from the
+    /// take-off if `from_takeoff`): on the ground in preflight it goes straight
+    /// to landed; airborne, before or during learning, it leaves the maneuver
+    /// as a land request does (exit, hover, land). The outcome is then
+    /// [`Outcome::TimeLimit`]. A limit reached after learning finished, or
+    /// during an abort, changes nothing.
+    pub fn with_time_limit(mut self, limit_s: f64, from_takeoff: bool) -> Self {
+        self.time_limit = Some((limit_s, from_takeoff));
+        self
     }
 
     /// The phase.
@@ -852,8 +884,24 @@ impl Mission {
         match input.operator {
             OperatorCommand::Start if self.phase == Phase::Preflight => self.start_latched = true,
             OperatorCommand::Abort if self.phase == Phase::Preflight => self.start_latched = false,
-            OperatorCommand::Land if self.phase.airborne() => self.land_requested = true,
+            OperatorCommand::Land if self.phase.airborne() => {
+                self.land_requested
+                    .get_or_insert(TransitionReason::OperatorLand);
+            }
             _ => {}
+        }
+        if let Some((limit, from_takeoff)) = self.time_limit {
+            let since = if from_takeoff { self.takeoff_time } else { 0.0 };
+            // NaN (no take-off yet) compares false: a limit from the take-off
+            // does not run on the ground.
+            let cuts_short = matches!(
+                self.phase,
+                Phase::Preflight | Phase::Takeoff | Phase::Hover | Phase::Entry | Phase::Learning
+            ) && !(self.phase == Phase::Hover && self.hover_next == Phase::Land);
+            if t - since >= limit && cuts_short && self.land_requested.is_none() {
+                self.land_requested = Some(TransitionReason::TimeLimit);
+                self.time_limited = true;
+            }
         }
         let ground_xy_inside = (0..2).all(|a| {
             input.position[a] >= self.volume_min[a] && input.position[a] <= self.volume_max[a]
@@ -1082,6 +1130,12 @@ impl Mission {
         let cfg = self.cfg.clone();
         let here = now.reference.position;
         match self.phase {
+            Phase::Preflight if self.land_requested == Some(TransitionReason::TimeLimit) => {
+                self.outcome = Some(Outcome::TimeLimit {
+                    limit_s: self.time_limit.map_or(0.0, |l| l.0),
+                });
+                Some(self.enter(t, Phase::Landed, TransitionReason::TimeLimit))
+            }
             Phase::Preflight if preflight.all() => {
                 let g = input.position;
                 self.ground = g;
@@ -1093,18 +1147,19 @@ impl Mission {
                     segments.push(Segment::between(top, start, v, a));
                 }
                 self.motion = Motion::Path { t0: t, segments };
+                self.takeoff_time = t;
                 Some(self.enter(t, Phase::Takeoff, TransitionReason::Ready))
             }
             Phase::Takeoff if self.motion.done(t) => {
-                if self.land_requested {
-                    Some(self.land_from(t, here, TransitionReason::OperatorLand))
+                if let Some(reason) = self.land_requested {
+                    Some(self.land_from(t, here, reason))
                 } else {
                     Some(self.hover_at(t, here, Phase::Entry, TransitionReason::AtStart))
                 }
             }
             Phase::Hover => {
-                if self.land_requested && self.hover_next == Phase::Entry {
-                    return Some(self.land_from(t, here, TransitionReason::OperatorLand));
+                if let (Some(reason), Phase::Entry) = (self.land_requested, self.hover_next) {
+                    return Some(self.land_from(t, here, reason));
                 }
                 let settled = fresh
                     && (input.position - here).norm() < cfg.hover_position_tolerance_m
@@ -1142,8 +1197,8 @@ impl Mission {
                 Some(self.enter(t, Phase::Entry, TransitionReason::Settled))
             }
             Phase::Entry => {
-                if self.land_requested {
-                    return Some(self.exit(t, TransitionReason::OperatorLand));
+                if let Some(reason) = self.land_requested {
+                    return Some(self.exit(t, reason));
                 }
                 if t + 1e-9 < self.learning_start.unwrap_or(f64::INFINITY) {
                     return None;
@@ -1158,8 +1213,11 @@ impl Mission {
             Phase::Learning if input.learning_finished => {
                 Some(self.exit(t, TransitionReason::LearningFinished))
             }
-            Phase::Learning if self.land_requested => {
-                Some(self.exit(t, TransitionReason::OperatorLand))
+            Phase::Learning if self.land_requested.is_some() => {
+                let reason = self
+                    .land_requested
+                    .unwrap_or(TransitionReason::OperatorLand);
+                Some(self.exit(t, reason))
             }
             Phase::Exit if self.motion.done(t) => {
                 Some(self.hover_at(t, here, Phase::Land, TransitionReason::Stopped))
@@ -1184,9 +1242,12 @@ impl Mission {
                 if t - since < cfg.touchdown_dwell_s {
                     return None;
                 }
-                self.outcome = Some(match self.abort {
-                    Some(r) => Outcome::Aborted(r),
-                    None => Outcome::Completed,
+                self.outcome = Some(match (self.abort, self.time_limit) {
+                    (Some(r), _) => Outcome::Aborted(r),
+                    (None, Some((limit_s, _))) if self.time_limited => {
+                        Outcome::TimeLimit { limit_s }
+                    }
+                    _ => Outcome::Completed,
                 });
                 self.motion = Motion::Hold(Vec3::new(here.x, here.y, self.ground.z));
                 Some(self.enter(t, Phase::Landed, TransitionReason::Touchdown))

@@ -194,6 +194,65 @@ fn assert_aborts_and_lands(f: &mut Flight, want: fn(&AbortReason) -> bool) {
 }
 
 #[test]
+fn the_time_limit_ends_learning_with_an_exit_and_a_landing() {
+    let mut f = Flight::default();
+    f.m = f.m.clone().with_time_limit(30.0, false);
+    let out = f.until(Phase::Landed, 200.0);
+    let limit = Outcome::TimeLimit { limit_s: 30.0 };
+    assert_eq!(out.outcome, Some(limit));
+    assert_eq!(limit.to_string(), "time limit: stopped after 30 s");
+    let tr = f.transitions();
+    let cut = tr
+        .iter()
+        .find(|t| t.reason == TransitionReason::TimeLimit)
+        .expect("a time-limit transition");
+    assert_eq!((cut.from, cut.to), (Phase::Learning, Phase::Exit));
+    assert!(
+        (30.0..30.0 + 1.0 / RATE_HZ + 1e-9).contains(&cut.time_s),
+        "{}",
+        cut.time_s
+    );
+    assert!(f.pos.z.abs() < 1e-9, "{}", f.pos);
+    // The exit is a deceleration, as an operator's land.
+    let at = f
+        .outs
+        .iter()
+        .position(|o| o.transition == Some(*cut))
+        .unwrap();
+    let (worst, _) = f.largest_step(at.saturating_sub(2));
+    assert!(worst < STEP_BOUND_MPS2, "{worst} m/s²");
+}
+
+#[test]
+fn the_time_limit_on_the_ground_ends_the_mission_without_a_take_off() {
+    let cfg = MissionConfig {
+        require_operator_start: true,
+        ..MissionConfig::default()
+    };
+    let mut f = Flight::new(cfg.clone(), 0.7, None);
+    f.m = f.m.clone().with_time_limit(5.0, false);
+    let out = f.until(Phase::Landed, 10.0);
+    assert_eq!(out.outcome, Some(Outcome::TimeLimit { limit_s: 5.0 }));
+    assert_eq!(reasons(&f), [(Phase::Preflight, Phase::Landed)]);
+    // Counted from the take-off, the limit does not run while on the ground.
+    let mut f = Flight::new(cfg, 0.7, None);
+    f.m = f.m.clone().with_time_limit(5.0, true);
+    f.run_for(20.0);
+    assert_eq!(f.m.phase(), Phase::Preflight);
+}
+
+#[test]
+fn a_time_limit_after_learning_finished_changes_nothing() {
+    let mut f = Flight::default();
+    f.fly_to_learning();
+    f.finished = true;
+    let t = f.t();
+    f.m = f.m.clone().with_time_limit(t + 0.5, false);
+    let out = f.until(Phase::Landed, 120.0);
+    assert_eq!(out.outcome, Some(Outcome::Completed));
+}
+
+#[test]
 fn whole_mission_visits_every_phase_in_order_and_completes() {
     let mut f = Flight::default();
     f.fly_to_learning();

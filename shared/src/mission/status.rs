@@ -18,6 +18,7 @@ impl TransitionReason {
             TransitionReason::Touchdown => 7,
             TransitionReason::Abort(_) => 8,
             TransitionReason::HoldDone => 9,
+            TransitionReason::TimeLimit => 10,
         }
     }
 }
@@ -64,7 +65,11 @@ impl MissionStatus {
         abort: Option<AbortReason>,
         outcome: Option<Outcome>,
     ) -> Self {
-        let (abort, abort_value, abort_limit) = abort.map_or((0, 0.0, 0.0), |a| a.encode());
+        let (abort, abort_value, mut abort_limit) = abort.map_or((0, 0.0, 0.0), |a| a.encode());
+        if let Some(Outcome::TimeLimit { limit_s }) = outcome {
+            // No abort then: the limit travels in the abort's limit field.
+            abort_limit = limit_s;
+        }
         Self {
             header,
             phase: transition.to.code(),
@@ -77,6 +82,7 @@ impl MissionStatus {
                 None => 0,
                 Some(Outcome::Completed) => 1,
                 Some(Outcome::Aborted(_)) => 2,
+                Some(Outcome::TimeLimit { .. }) => 3,
             },
             reserved: 0,
         }
@@ -101,6 +107,7 @@ impl MissionStatus {
             7 => TransitionReason::Touchdown,
             8 => TransitionReason::Abort(self.abort_reason()?),
             9 => TransitionReason::HoldDone,
+            10 => TransitionReason::TimeLimit,
             _ => return None,
         })
     }
@@ -117,6 +124,9 @@ impl MissionStatus {
             2 => Some(Outcome::Aborted(
                 self.abort_reason().unwrap_or(AbortReason::Operator),
             )),
+            3 => Some(Outcome::TimeLimit {
+                limit_s: self.abort_limit,
+            }),
             _ => None,
         }
     }
@@ -200,6 +210,7 @@ mod tests {
             TransitionReason::Stopped,
             TransitionReason::Touchdown,
             TransitionReason::HoldDone,
+            TransitionReason::TimeLimit,
         ] {
             let t = Transition {
                 time_s: 0.0,
@@ -210,6 +221,16 @@ mod tests {
             let m = MissionStatus::of(Header::default(), &t, None, None);
             assert_eq!(m.reason(), Some(reason));
         }
+        let limit = Outcome::TimeLimit { limit_s: 42.5 };
+        let t = Transition {
+            time_s: 50.0,
+            from: Phase::Land,
+            to: Phase::Landed,
+            reason: TransitionReason::Touchdown,
+        };
+        let m = MissionStatus::of(Header::default(), &t, None, Some(limit));
+        assert_eq!(m.outcome(), Some(limit));
+        assert_eq!(m.abort_reason(), None);
     }
 
     #[test]

@@ -22,7 +22,7 @@ pub struct Args {
     /// The request.
     request: Request,
     /// iceoryx2 prefix of the run (the launcher prints it).
-    #[arg(long)]
+    #[arg(long, value_parser = quad_ilc_kit::parse_prefix)]
     prefix: String,
     /// Longest wait for the run's controller to listen and the mission to take the request, s.
     #[arg(long, default_value_t = 5.0)]

@@ -15,8 +15,9 @@ use std::process::ExitCode;
 pub struct Args {
     #[command(flatten)]
     pub run: super::RunArgs,
-    /// iceoryx2 prefix of this run (default: `launch.prefix`, else unique per run).
-    #[arg(long)]
+    /// iceoryx2 prefix of this run (default: `launch.prefix`, else unique
+    /// per run); refused while live processes use it.
+    #[arg(long, value_parser = quad_ilc_kit::parse_prefix)]
     pub prefix: Option<String>,
     /// Override `launch.clock` (lockstep or real-time).
     #[arg(long)]
@@ -68,6 +69,24 @@ pub fn run(args: Args) -> ExitCode {
         .clone()
         .or_else(|| (!cfg.launch.prefix.is_empty()).then(|| cfg.launch.prefix.clone()))
         .unwrap_or_else(unique_prefix);
+    // A prefix held by live processes belongs to another run: joining it
+    // would break both (dead ones are cleaned up by the launch).
+    match quad_ilc_kit::live_processes(&prefix) {
+        Ok(live) if live.is_empty() => {}
+        Ok(live) => {
+            return fail(
+                anyhow::anyhow!(
+                    "prefix {prefix} is in use by running processes: {}; stop that run or choose another --prefix",
+                    live.join(", ")
+                ),
+                2,
+            )
+        }
+        Err(e) => return fail(e, 1),
+    }
+    if let Err(code) = args.run.prepare_out() {
+        return code;
+    }
     let run = Launch {
         cfg,
         config_path: args.run.config,
@@ -81,7 +100,7 @@ pub fn run(args: Args) -> ExitCode {
         Ok(Outcome::Finished) => ExitCode::SUCCESS,
         Ok(Outcome::Interrupted) => {
             quad_ilc_outputs::say!("interrupted: all processes stopped");
-            ExitCode::from(130)
+            ExitCode::from(quad_ilc_kit::signal_exit_code())
         }
         Err(e) => fail(e, 1),
     }

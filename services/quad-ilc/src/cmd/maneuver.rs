@@ -101,7 +101,7 @@ impl Args {
         let mut table = toml::Table::new();
         let mut base = PathBuf::new();
         if let Some(path) = &self.config {
-            let text = std::fs::read_to_string(path)
+            let text = quad_ilc_kit::read_text_file(path)
                 .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
             let doc: toml::Table = toml::from_str(&text)
                 .map_err(|e| format!("{}: {}", path.display(), e.message()))?;

@@ -34,6 +34,19 @@ pub struct RunArgs {
     /// Write csv/ (one CSV per stream) beside recording.mcap.
     #[arg(long, conflicts_with = "no_record")]
     pub csv: bool,
+    /// Replace the outputs of an earlier run in `--out` (without it, a folder
+    /// holding a run is refused: two runs never mix).
+    #[arg(long)]
+    pub force: bool,
+}
+
+impl RunArgs {
+    /// Makes `--out` ready for this run (see
+    /// `quad_ilc_outputs::run_folder::prepare`); the error exits 2.
+    pub fn prepare_out(&self) -> Result<(), ExitCode> {
+        quad_ilc_outputs::run_folder::prepare(&self.out, self.force)
+            .map_err(|e| fail(anyhow::anyhow!(e), 2))
+    }
 }
 
 /// Prints `error: …` (one line) and returns exit code `code`.

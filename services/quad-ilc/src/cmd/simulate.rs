@@ -37,6 +37,9 @@ pub fn run(args: Args) -> ExitCode {
         Some(Ok(c)) => Some(c),
         Some(Err(e)) => return fail(e, 2),
     };
+    if let Err(code) = args.run.prepare_out() {
+        return code;
+    }
     let mut recording = None;
     if !args.run.no_record {
         match RecordingMeta::for_config(&cfg)
