@@ -17,7 +17,7 @@ use quad_ilc_core::msg::{Correction, Event, LearnerStatus, MissionStatus};
 use quad_ilc_kit::{topic_options, topics};
 use quad_ilc_outputs::progress::{total_iterations, Progress};
 use quad_ilc_outputs::{
-    write_outputs, write_summary, Collector, MissionLog, RunInfo, SUMMARY_FILE,
+    write_outputs, write_summary, Collector, IncrementalSummary, MissionLog, RunInfo, SUMMARY_FILE,
 };
 use quad_ilc_recorder::{RecordingSummary, Stream, MCAP_FILE};
 use quad_ilc_transport::{cleanup_stale, Subscriber, Transport, Waiter};
@@ -115,6 +115,7 @@ pub fn launch(l: &Launch) -> anyhow::Result<Outcome> {
             interrupted: &interrupted,
             progress: Progress::new(total_iterations(&l.cfg)),
             records: Vec::new(),
+            summary: IncrementalSummary::new(&l.out, &l.cfg),
         };
         run_pipeline(l, &spec, &transport, &out, &mut follow)
     };
@@ -242,6 +243,8 @@ struct Follow<'a, 'r, 'w> {
     interrupted: &'a AtomicBool,
     progress: Progress,
     records: Vec<IterationRecord>,
+    /// summary.json after every iteration.
+    summary: IncrementalSummary,
 }
 
 impl Follow<'_, '_, '_> {
@@ -311,8 +314,11 @@ impl Follow<'_, '_, '_> {
                 return Ok(Outcome::Interrupted);
             }
             if let Some(exit) = supervisor.poll() {
+                let why = last_error(logs, &exit.name)
+                    .map(|e| format!(" ({e})"))
+                    .unwrap_or_default();
                 bail!(
-                    "{exit}; stopped the other processes (see {})",
+                    "{exit}{why}; stopped the other processes (see {})",
                     logs.display()
                 );
             }
@@ -331,6 +337,7 @@ impl Follow<'_, '_, '_> {
                 self.progress.status(&s);
                 if s.has(Event::Measured) {
                     self.records.push(IterationRecord::from_status(&s));
+                    self.summary.update(&self.records, &self.log);
                 }
             }
             if self.phases()? {
@@ -416,6 +423,17 @@ fn ctrl_c_flag() -> anyhow::Result<Arc<AtomicBool>> {
     ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
         .context("installing the Ctrl-C handler")?;
     Ok(interrupted)
+}
+
+/// The last `NAME: error: …` line of `logs/NAME.log` (a service's one-line
+/// report of why it failed), without the prefix.
+fn last_error(logs: &Path, name: &str) -> Option<String> {
+    let text = std::fs::read_to_string(logs.join(format!("{name}.log"))).ok()?;
+    let marker = format!("{name}: error: ");
+    text.lines()
+        .rev()
+        .find_map(|l| l.strip_prefix(&marker))
+        .map(str::to_owned)
 }
 
 fn absolute(path: &Path) -> anyhow::Result<PathBuf> {

@@ -131,6 +131,51 @@ pub fn write_summary(
     run_folder::write_atomic(&path, (text + "\n").as_bytes())
 }
 
+/// The summary so far, rewritten (atomically) after every measured
+/// iteration, so a run that dies — a full disk, a killed process — keeps every
+/// iteration it had. Also a [`Monitor`] (`simulate`); the launcher calls
+/// [`IncrementalSummary::update`] itself. A failed write is warned about once
+/// and the run goes on; the final [`write_summary`] decides.
+#[derive(Debug)]
+pub struct IncrementalSummary {
+    out: PathBuf,
+    cfg: Config,
+    records: Vec<IterationRecord>,
+    warned: bool,
+}
+
+impl IncrementalSummary {
+    /// Writes `out/summary.json` for `cfg` as the run goes.
+    pub fn new(out: &Path, cfg: &Config) -> Self {
+        Self {
+            out: out.to_path_buf(),
+            cfg: cfg.clone(),
+            records: Vec::new(),
+            warned: false,
+        }
+    }
+
+    /// Rewrites the summary with `records` and the phases of `mission` so far.
+    pub fn update(&mut self, records: &[IterationRecord], mission: &MissionLog) {
+        if let Err(e) = write_summary(&self.out, &self.cfg, records, mission) {
+            if !std::mem::replace(&mut self.warned, true) {
+                say!("warning: the summary could not be updated: {e:#}");
+            }
+        }
+    }
+}
+
+impl Monitor for IncrementalSummary {
+    fn on_status(&mut self, status: &LearnerStatus) {
+        if status.has(Event::Measured) {
+            self.records.push(IterationRecord::from_status(status));
+            let records = std::mem::take(&mut self.records);
+            self.update(&records, &MissionLog::default());
+            self.records = records;
+        }
+    }
+}
+
 /// The set-point samples of one measured period.
 #[derive(Debug, Clone)]
 pub struct MeasuredPeriod {

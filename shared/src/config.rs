@@ -438,8 +438,21 @@ impl Config {
     ) -> Result<Self, ConfigError> {
         let mut cfg: Config = toml::from_str(text).map_err(|e| {
             let at = e.span().map(|s| s.start.min(text.len()));
-            let line = at.map(|a| text[..a].lines().count().max(1));
-            let mut message = e.message().lines().next().unwrap_or("invalid").to_string();
+            // 1-based; a span starting a line belongs to that line.
+            let line = at.map(|a| text[..a].matches('\n').count() + 1);
+            // toml's message may span lines ("invalid table header" then
+            // "duplicate key `experiment` in document root"): one line, all of it.
+            let parts: Vec<&str> = e
+                .message()
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty())
+                .collect();
+            let mut message = if parts.is_empty() {
+                "invalid".to_string()
+            } else {
+                parts.join(": ")
+            };
             if let Some(key) = at.and_then(|a| key_at(text, a)) {
                 if !message.contains(&key) {
                     message = format!("{key}: {message}");
@@ -592,6 +605,15 @@ mod tests {
         }
         let e = Config::from_toml("[launch]\nprefix = \"a/b\"\n", "p.toml").unwrap_err();
         assert!(e.to_string().contains("launch.prefix"), "{e}");
+    }
+
+    #[test]
+    fn a_duplicate_section_is_named_in_one_line() {
+        let e = Config::from_toml("[experiment]\nlambda = 0.7\n[experiment]\n", "d.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("d.toml:3:") && e.contains("duplicate key `experiment`"), "{e}");
+        assert!(!e.contains('\n'), "{e}");
     }
 
     #[test]

@@ -16,10 +16,11 @@ use quad_ilc_core::experiment::{ControllerStage, VehicleReport};
 use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::mission::{OperatorCommand, Phase, PreflightChecks};
 use quad_ilc_core::msg::{
-    Correction, Header, LearnerStatus, MissionStatus, OperatorRequest, VehicleLink,
+    Correction, Header, LearnerStatus, MissionStatus, OperatorRequest, PeriodBoundary,
+    SetpointSample, VehicleLink,
 };
 use quad_ilc_kit::{secs, topics, ServiceKit};
-use quad_ilc_transport::{mono_ns, Subscriber, Waiter};
+use quad_ilc_transport::{mono_ns, Publisher, Subscriber, Waiter};
 use std::path::Path;
 use std::time::Duration;
 
@@ -99,9 +100,11 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     let mut stale_reported = false;
     let mut preflight: Option<PreflightChecks> = None;
     let mut rejected = 0u64;
+    let mut drops = DropReport::default();
     loop {
         let wake = waiter.wait(Duration::from_secs(1))?;
         if wake.shutdown() {
+            drops.finish(&setpoints, &periods, &mission_status);
             return Ok(());
         }
         if wake.missed_deadline(est_key) && clock == ClockMode::RealTime && !stale_reported {
@@ -181,9 +184,64 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
                 // The correction now in force, for a learner that (re)starts.
                 active.send(&stage.active_correction())?;
             }
+            drops.check(&setpoints, &periods, &mission_status);
         }
         if clock == ClockMode::RealTime {
             side.take(&mut stage)?;
+        }
+    }
+}
+
+/// Real time: what the loop did not deliver to a stalled side consumer
+/// (`Overflow::Drop` on `setpoint`, `period`, `mission/status`), warned about
+/// when it starts and every 10 000 more, and totalled at the end.
+#[derive(Debug, Default)]
+struct DropReport {
+    reported: u64,
+}
+
+impl DropReport {
+    fn counts(
+        setpoints: &Publisher<SetpointSample>,
+        periods: &Publisher<PeriodBoundary>,
+        mission: &Publisher<MissionStatus>,
+    ) -> [u64; 3] {
+        [setpoints.dropped(), periods.dropped(), mission.dropped()]
+    }
+
+    fn check(
+        &mut self,
+        setpoints: &Publisher<SetpointSample>,
+        periods: &Publisher<PeriodBoundary>,
+        mission: &Publisher<MissionStatus>,
+    ) {
+        let [s, p, m] = Self::counts(setpoints, periods, mission);
+        let total = s + p + m;
+        if total > 0 && (self.reported == 0 || total >= self.reported + 10_000) {
+            tracing::warn!(
+                setpoint = s,
+                period = p,
+                mission_status = m,
+                "a side consumer (learner, recorder or launcher) is not keeping up: samples dropped for it, the loop goes on"
+            );
+            self.reported = total;
+        }
+    }
+
+    fn finish(
+        &self,
+        setpoints: &Publisher<SetpointSample>,
+        periods: &Publisher<PeriodBoundary>,
+        mission: &Publisher<MissionStatus>,
+    ) {
+        let [s, p, m] = Self::counts(setpoints, periods, mission);
+        if s + p + m > 0 {
+            tracing::warn!(
+                setpoint = s,
+                period = p,
+                mission_status = m,
+                "samples dropped for stalled side consumers over the run"
+            );
         }
     }
 }

@@ -54,7 +54,8 @@ pub const OPERATOR: Topic<OperatorRequest> = Topic::new("operator/command");
 /// Settings of `topic` for a run with `clock`.
 ///
 /// Lockstep never loses a sample (publishers block on a full subscriber);
-/// real time keeps the control path latest-value and only the learner's
+/// real time keeps the control path latest-value, drops (and counts) what
+/// the loop sends to a stalled side consumer, and keeps the learner's own
 /// streams lossless.
 pub fn options<T>(topic: Topic<T>, clock: ClockMode) -> TopicOptions {
     options_by_name(topic.name(), clock)
@@ -64,6 +65,14 @@ fn options_by_name(name: &str, clock: ClockMode) -> TopicOptions {
     let lossless = TopicOptions::default().with_overflow(Overflow::Block {
         timeout: Duration::from_secs(5),
     });
+    // What the control loop publishes for side consumers (the learner, the
+    // recorder, the launcher): lossless in lockstep; in real time the loop
+    // never waits for them — a stalled consumer's full buffer drops the
+    // newest samples (counted by the controller) and the consumer sees the gap.
+    let control_to_side = match clock {
+        ClockMode::Lockstep => lossless,
+        ClockMode::RealTime => lossless.with_overflow(Overflow::Drop),
+    };
     if name == OPERATOR.name() {
         // The latest request reaches a process that subscribes after it was
         // sent (the vehicle process starts last), as long as its sender is open.
@@ -73,15 +82,11 @@ fn options_by_name(name: &str, clock: ClockMode) -> TopicOptions {
         TopicOptions::latest()
     } else if name == SETPOINT.name() {
         // A whole period of samples may queue while the learner updates.
-        lossless.with_buffer_size(8192)
-    } else if [
-        PERIOD.name(),
-        CORRECTION.name(),
-        LEARNER_STATUS.name(),
-        MISSION_STATUS.name(),
-    ]
-    .contains(&name)
-    {
+        control_to_side.with_buffer_size(8192)
+    } else if [PERIOD.name(), MISSION_STATUS.name()].contains(&name) {
+        control_to_side.with_buffer_size(256)
+    } else if [CORRECTION.name(), LEARNER_STATUS.name()].contains(&name) {
+        // From the learner: it may wait for its consumers, the loop never does.
         lossless.with_buffer_size(256)
     } else {
         match clock {
@@ -98,16 +103,18 @@ mod tests {
     use super::*;
 
     #[test]
-    fn lockstep_never_overwrites_and_real_time_keeps_the_learner_lossless() {
+    fn lockstep_never_loses_and_the_real_time_loop_never_waits_for_a_side_consumer() {
         let blocking = |o: TopicOptions| matches!(o.overflow, Overflow::Block { .. });
         assert!(blocking(options(COMMAND, ClockMode::Lockstep)));
         assert!(!blocking(options(COMMAND, ClockMode::RealTime)));
+        for topic in [SETPOINT.name(), PERIOD.name(), MISSION_STATUS.name()] {
+            assert!(blocking(options_by_name(topic, ClockMode::Lockstep)));
+            let rt = options_by_name(topic, ClockMode::RealTime);
+            assert_eq!(rt.overflow, Overflow::Drop, "{topic}");
+        }
         for clock in [ClockMode::Lockstep, ClockMode::RealTime] {
-            assert!(blocking(options(SETPOINT, clock)));
-            assert!(blocking(options(PERIOD, clock)));
             assert!(blocking(options(LEARNER_STATUS, clock)));
             assert!(blocking(options(CORRECTION, clock)));
-            assert!(blocking(options(MISSION_STATUS, clock)));
             assert!(blocking(options(OPERATOR, clock)));
             assert_eq!(options(ACTIVE_CORRECTION, clock), TopicOptions::latest());
         }

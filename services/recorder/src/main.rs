@@ -234,9 +234,15 @@ fn run(
                     live.offer(r);
                 }
             }
-            if !batch.is_empty() {
-                tx.send(ToWriter::Samples(std::mem::take(&mut batch)))
-                    .map_err(|_| anyhow::anyhow!("the writer thread stopped"))?;
+            if !batch.is_empty() && tx.send(ToWriter::Samples(std::mem::take(&mut batch))).is_err()
+            {
+                // The writer failed: its error (the cause, what was kept) is the report.
+                let (_, handle) = writer.take().expect("writer present");
+                return Err(match handle.join() {
+                    Ok(Err(e)) => e.context("recording stopped"),
+                    Ok(Ok(_)) => anyhow::anyhow!("the writer thread ended early"),
+                    Err(_) => anyhow::anyhow!("the writer thread panicked"),
+                });
             }
             if assembler.complete() {
                 let (tx, handle) = writer.take().expect("writer present");

@@ -37,6 +37,8 @@ pub struct Publisher<T: Message> {
     publisher: publisher::Publisher<ipc::Service, T, ()>,
     notifier: Notifier<ipc::Service>,
     overflow: Overflow,
+    /// Samples a full subscriber did not get ([`Overflow::Drop`]).
+    dropped: std::sync::atomic::AtomicU64,
 }
 
 impl<T: Message> Debug for Publisher<T> {
@@ -63,6 +65,7 @@ pub(crate) fn new_publisher<T: Message>(
     let builder = service.publisher_builder().max_loaned_samples(1);
     let builder = match overflow {
         Overflow::Overwrite => builder,
+        Overflow::Drop => builder.backpressure_strategy(BackpressureStrategy::DiscardData),
         Overflow::Block { timeout } => builder
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
             .set_backpressure_handler(move |info: &BackpressureInfo| {
@@ -99,6 +102,7 @@ pub(crate) fn new_publisher<T: Message>(
         publisher,
         notifier,
         overflow,
+        dropped: std::sync::atomic::AtomicU64::new(0),
     })
 }
 
@@ -116,7 +120,7 @@ impl<T: Message> Publisher<T> {
     /// [`TransportError::Undelivered`].
     pub fn send(&self, value: &T) -> Result<usize> {
         let expected = match self.overflow {
-            Overflow::Block { .. } => self.subscriber_count(),
+            Overflow::Block { .. } | Overflow::Drop => self.subscriber_count(),
             Overflow::Overwrite => 0,
         };
         let sample = self
@@ -131,14 +135,19 @@ impl<T: Message> Publisher<T> {
                     topic: self.topic.clone(),
                     timeout,
                 },
-                Overflow::Overwrite => self.send_error(e),
+                Overflow::Overwrite | Overflow::Drop => self.send_error(e),
             },
             other => self.send_error(other),
         })?;
         if delivered > 0 {
             self.notifier.notify().map_err(|e| self.send_error(e))?;
         }
-        if delivered < expected {
+        if delivered < expected && self.overflow == Overflow::Drop {
+            self.dropped.fetch_add(
+                (expected - delivered) as u64,
+                std::sync::atomic::Ordering::Relaxed,
+            );
+        } else if delivered < expected {
             return Err(TransportError::Undelivered {
                 topic: self.topic.clone(),
                 delivered,
@@ -155,6 +164,12 @@ impl<T: Message> Publisher<T> {
         self.publisher
             .update_connections()
             .map_err(|e| self.send_error(e))
+    }
+
+    /// With [`Overflow::Drop`]: how many (sample, subscriber) deliveries were
+    /// dropped on full buffers so far; 0 otherwise.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Subscribers currently connected to the topic (all processes).

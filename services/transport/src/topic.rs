@@ -79,6 +79,13 @@ pub enum Overflow {
     /// The oldest unread sample is overwritten: latest-value semantics for
     /// real-time streams where a late sample is worthless.
     Overwrite,
+    /// Never wait: a subscriber whose buffer is full does not get the sample
+    /// (the others do), and the publisher counts it
+    /// ([`crate::Publisher::dropped`]). For real-time streams from the
+    /// control path to side consumers (the learner, the recorder): a stalled
+    /// consumer loses the newest samples and sees the gap; the control loop
+    /// never waits for it. Compatible with [`Overflow::Block`] on one service.
+    Drop,
 }
 
 impl Overflow {
