@@ -310,7 +310,9 @@ impl Follow<'_, '_, '_> {
     ) -> anyhow::Result<Outcome> {
         let mut connected = false;
         loop {
-            if self.interrupted.load(Ordering::SeqCst) {
+            // Before the children's exits: a signal to the whole run (a
+            // hang-up) ends them too, and that is an interruption, not a failure.
+            if self.interrupted() {
                 return Ok(Outcome::Interrupted);
             }
             if let Some(exit) = supervisor.poll() {
