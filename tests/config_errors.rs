@@ -259,3 +259,130 @@ fn a_non_finite_duration_on_a_service_command_line_is_exit_2_not_a_panic() {
         }
     }
 }
+
+#[test]
+fn a_corrections_file_beyond_the_learning_bounds_is_refused_on_load() {
+    // Issue 19 (7): a 1000 m coefficient used to be flown clamped at the
+    // volume wall, the learner rolling back forever.
+    let (prefix, dir) = support::unique("bigcorr");
+    let cfg = support::write_config(
+        &dir,
+        "ok.toml",
+        "[experiment]\nlambda = 0.7\niterations = 1\n",
+    );
+    let first = dir.join("first");
+    support::run_ok(&mut support::simulate_cmd(&cfg, &first));
+    let good = std::fs::read_to_string(first.join("corrections.toml")).unwrap();
+    // The x coefficient of harmonic 1 set to 1000 m (limit max_correction_m = 5 m).
+    let at = good.find("k = 1\nre = [").expect("harmonic 1") + "k = 1\nre = [".len();
+    let end = at + good[at..].find(',').unwrap();
+    let bad = format!("{}1000.0{}", &good[..at], &good[end..]);
+    let bad = support::write_config(&dir, "big.toml", &bad);
+    for sub in ["simulate", "launch"] {
+        let out = dir.join(format!("out-{sub}"));
+        let mut args = vec![
+            sub,
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--corrections",
+            bad.to_str().unwrap(),
+        ];
+        if sub == "launch" {
+            args.extend(["--prefix", &prefix]);
+        }
+        let (code, stderr) = run(&args);
+        assert_eq!(code, Some(2), "{sub}: {stderr}");
+        assert_eq!(stderr.lines().count(), 1, "{sub}: {stderr}");
+        for needle in [
+            "big.toml",
+            "max_correction_m = 5 m",
+            "harmonic 1",
+            "|c| = 1000",
+        ] {
+            assert!(stderr.contains(needle), "{sub}: {needle} in {stderr}");
+        }
+    }
+    // The file as learnt still starts a run.
+    support::run_ok(
+        support::simulate_cmd(&cfg, &dir.join("again"))
+            .arg("--corrections")
+            .arg(first.join("corrections.toml")),
+    );
+}
+
+#[test]
+fn bad_bench_and_prefix_arguments_and_unbounded_files_are_exit_2() {
+    // Issue 19 (11).
+    let (_, dir) = support::unique("args");
+    let out = dir.join("bench");
+    let file = support::write_config(&dir, "a-file", "x");
+    let long = "p".repeat(300);
+    let cases: Vec<Vec<&str>> = vec![
+        vec!["bench", "--rate", "0"],
+        vec!["bench", "--rate", "nan"],
+        vec!["bench", "--rate", "1e9"],
+        vec!["bench", "--duration", "1e12"],
+        vec!["bench", "--duration", "inf"],
+        vec!["bench", "--prefix", ""],
+        vec!["bench", "--prefix", "a b"],
+        vec!["bench", "--prefix", &long],
+        vec!["bench", "--prefix", "a/b"],
+        vec!["bench", "--prefix", "../x"],
+        vec!["ctl", "start", "--prefix", "a/b"],
+        vec![
+            "launch",
+            "--config",
+            "launch/fixed.toml",
+            "--prefix",
+            "../x",
+        ],
+    ];
+    for mut args in cases {
+        let with_out = ["--out", out.to_str().unwrap()];
+        if args[0] != "ctl" {
+            args.extend(with_out);
+        }
+        let (code, stderr) = run(&args);
+        assert_eq!(code, Some(2), "{args:?}: {stderr}");
+        assert!(stderr.starts_with("error: "), "{args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+    }
+    let (code, stderr) = run(&["bench", "--out", file.to_str().unwrap()]);
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(stderr.contains("is a file, not a folder"), "{stderr}");
+    // A service refuses a path as its prefix too.
+    let o = Command::new(support::bin("observer"))
+        .args(["--prefix", "../x"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    // /dev/zero as a config is refused after 4 MiB, not read until memory runs out.
+    for sub in ["simulate", "launch"] {
+        let (code, stderr) = run(&[sub, "--config", "/dev/zero", "--out", out.to_str().unwrap()]);
+        assert_eq!(code, Some(2), "{sub}: {stderr}");
+        assert!(stderr.contains("larger than 4 MiB"), "{sub}: {stderr}");
+    }
+    let (code, stderr) = run(&["maneuver", "--config", "/dev/zero"]);
+    assert_eq!(code, Some(2), "{stderr}");
+    // A duplicate section is named, in one line.
+    let dup = support::write_config(
+        &dir,
+        "dup.toml",
+        "[experiment]\nlambda = 0.7\n[experiment]\n",
+    );
+    let (code, stderr) = run(&[
+        "simulate",
+        "--config",
+        dup.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, Some(2), "{stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("dup.toml:3") && stderr.contains("duplicate key `experiment`"),
+        "{stderr}"
+    );
+}

@@ -745,6 +745,19 @@ fn the_hardware_launch_file_declares_the_hardware_composition() {
 /// composition — `launch/px4-optitrack.toml` — is exercised as it is.
 #[test]
 fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
+    fly_with_the_bridge_and_stop(Signal::SIGINT);
+}
+
+/// Issue 19 (1): the launcher dies (SIGKILL) mid-flight: the bridge notices
+/// (PDEATHSIG), commands the safe mode after its last setpoint and exits.
+#[test]
+fn killing_the_launcher_mid_flight_ends_in_the_bridge_commanding_the_safe_mode() {
+    fly_with_the_bridge_and_stop(Signal::SIGKILL);
+}
+
+/// A launch with the bridge against the PX4 peer, stopped by `stop` sent to
+/// the launcher once the peer has seen a good second of setpoints.
+fn fly_with_the_bridge_and_stop(stop: Signal) {
     let _turn = one_pipeline_at_a_time();
     require_pymavlink();
     let (prefix, dir) = support::unique("mavlaunch");
@@ -815,14 +828,26 @@ fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
         );
         std::thread::sleep(Duration::from_millis(100));
     }
-    launch.signal(Signal::SIGINT);
+    let children: Vec<u32> = support::pids_with(&prefix)
+        .into_iter()
+        .filter(|&p| p != launch.pid())
+        .collect();
+    launch.signal(stop);
     let (status, _, _) = launch.wait_bounded(Duration::from_secs(20));
-    assert_eq!(
-        status.code(),
-        Some(130),
-        "interrupted exit code:\n{}",
-        lines.drain().join("\n")
-    );
+    if stop == Signal::SIGINT {
+        assert_eq!(
+            status.code(),
+            Some(130),
+            "interrupted exit code:\n{}",
+            lines.drain().join("\n")
+        );
+    } else {
+        // Every child follows its dead launcher within 1 s.
+        let gone = support::poll_until(Duration::from_secs(1), Duration::from_millis(5), || {
+            children.iter().all(|&p| !support::alive(p)).then_some(())
+        });
+        assert!(gone.is_some(), "children outlived the launcher: {children:?}");
+    }
     support::assert_clean(&prefix);
     drop(encoder);
     let r = finish_peer(&mut peer, &path);

@@ -21,7 +21,8 @@ fn real_time() -> std::sync::MutexGuard<'static, ()> {
     REAL_TIME.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-const LONG_RT: &str = "[experiment]\nlambda = 0.7\niterations = 10000\n[launch]\nclock = \"real-time\"\n";
+const LONG_RT: &str =
+    "[experiment]\nlambda = 0.7\niterations = 10000\n[launch]\nclock = \"real-time\"\n";
 
 /// The pids of the run's processes other than the launcher `launcher`.
 fn children(prefix: &str, launcher: u32) -> Vec<u32> {
@@ -63,8 +64,12 @@ fn killing_the_launcher_takes_every_child_down_and_the_prefix_runs_again() {
     let _ = g.wait_bounded(Duration::from_secs(5));
     // The vehicle stopped by the request, not by force.
     assert!(log(&dir.join("out"), "plant-sim").contains("plant-sim stopped"));
-    // What the killed launcher left (its own node) goes at the next start of
-    // the same prefix, which runs.
+    // Nothing of iceoryx2 left: the children removed the killed launcher's node too.
+    let files = support::poll_until(Duration::from_secs(1), Duration::from_millis(10), || {
+        support::iceoryx_files(&prefix).is_empty().then_some(())
+    });
+    assert!(files.is_some(), "{:?}", support::iceoryx_files(&prefix));
+    // The same prefix runs again.
     let short = support::write_config(&dir, "short.toml", "[experiment]\niterations = 1\n");
     let mut again = Guard::spawn(&mut launch_cmd(&short, &dir.join("again"), &prefix));
     let (status, _, stderr) = again.wait_bounded(Duration::from_secs(120));
@@ -91,9 +96,15 @@ fn a_prefix_in_use_is_refused_at_once_and_the_first_run_is_unharmed() {
     assert_eq!(second.status.code(), Some(2), "{stderr}");
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
     for name in ["launcher (pid ", "controller (pid ", "plant-sim (pid "] {
-        assert!(stderr.contains(name), "names the running processes: {stderr}");
+        assert!(
+            stderr.contains(name),
+            "names the running processes: {stderr}"
+        );
     }
-    assert!(!dir.join("second").exists(), "nothing written for the refused run");
+    assert!(
+        !dir.join("second").exists(),
+        "nothing written for the refused run"
+    );
     // A service started by hand on the prefix is refused too.
     let learner = Command::new(support::bin("learner"))
         .args(["--prefix", &prefix, "--clock", "real-time"])
@@ -165,7 +176,12 @@ fn a_hang_up_of_the_whole_run_finishes_the_recording_and_exits_129() {
     }
     let (status, _, _) = g.wait_bounded(Duration::from_secs(60));
     assert_eq!(status.code(), Some(129), "{:?}", lines.rest());
-    for file in ["summary.json", "report.md", "corrections.toml", "recording.mcap"] {
+    for file in [
+        "summary.json",
+        "report.md",
+        "corrections.toml",
+        "recording.mcap",
+    ] {
         assert!(out.join(file).is_file(), "{file} missing");
     }
     assert!(summary(&out)["iterations"].as_array().unwrap().len() >= 3);
@@ -241,14 +257,22 @@ fn a_folder_holding_a_run_is_refused_unless_forced_and_never_mixed() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{sub}: {err}");
         assert_eq!(err.lines().count(), 1, "{err}");
-        assert!(err.contains("already holds a run") && err.contains("--force"), "{err}");
+        assert!(
+            err.contains("already holds a run") && err.contains("--force"),
+            "{err}"
+        );
     }
     assert_eq!(std::fs::read(out.join("summary.json")).unwrap(), before);
     let mut g = Guard::spawn(launch_cmd(&cfg, &out, &prefix).arg("--force"));
     let (status, _, stderr) = g.wait_bounded(Duration::from_secs(120));
     assert!(status.success(), "{stderr}");
     // One run's logs, not two appended.
-    assert_eq!(log(&out, "controller").matches("controller stopped").count(), 1);
+    assert_eq!(
+        log(&out, "controller")
+            .matches("controller stopped")
+            .count(),
+        1
+    );
     assert_clean(&prefix);
 }
 
@@ -257,7 +281,11 @@ fn a_folder_holding_a_run_is_refused_unless_forced_and_never_mixed() {
 #[test]
 fn a_full_disk_keeps_every_iteration_and_a_readable_recording() {
     let (prefix, dir) = support::unique("full");
-    let cfg = support::write_config(&dir, "fixed.toml", "[experiment]\nlambda = 0.7\niterations = 20\n");
+    let cfg = support::write_config(
+        &dir,
+        "fixed.toml",
+        "[experiment]\nlambda = 0.7\niterations = 20\n",
+    );
     let small = dir.join("small");
     let copy = dir.join("copy");
     std::fs::create_dir_all(&small).unwrap();
@@ -279,7 +307,11 @@ fn a_full_disk_keeps_every_iteration_and_a_readable_recording() {
         Some(97),
         "cannot mount a tmpfs in a user and mount namespace (unshare -rm): {stderr}"
     );
-    assert_eq!(status.code(), Some(1), "the full disk must fail the run:\n{stderr}");
+    assert_eq!(
+        status.code(),
+        Some(1),
+        "the full disk must fail the run:\n{stderr}"
+    );
     assert!(
         stderr.contains("No space left on device"),
         "the cause is named:\n{stderr}"

@@ -612,7 +612,10 @@ mod tests {
         let e = Config::from_toml("[experiment]\nlambda = 0.7\n[experiment]\n", "d.toml")
             .unwrap_err()
             .to_string();
-        assert!(e.starts_with("d.toml:3:") && e.contains("duplicate key `experiment`"), "{e}");
+        assert!(
+            e.starts_with("d.toml:3:") && e.contains("duplicate key `experiment`"),
+            "{e}"
+        );
         assert!(!e.contains('\n'), "{e}");
     }
 

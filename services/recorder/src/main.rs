@@ -234,7 +234,10 @@ fn run(
                     live.offer(r);
                 }
             }
-            if !batch.is_empty() && tx.send(ToWriter::Samples(std::mem::take(&mut batch))).is_err()
+            if !batch.is_empty()
+                && tx
+                    .send(ToWriter::Samples(std::mem::take(&mut batch)))
+                    .is_err()
             {
                 // The writer failed: its error (the cause, what was kept) is the report.
                 let (_, handle) = writer.take().expect("writer present");

@@ -231,6 +231,22 @@ impl Transport {
 #[derive(Debug, Clone)]
 pub struct StopHandle(Arc<AtomicBool>);
 
+impl Drop for Transport {
+    /// Removes what dead nodes left (a launcher killed with SIGKILL cannot
+    /// remove its own): the last process of a run to exit leaves nothing behind.
+    fn drop(&mut self) {
+        let cleanup = self.node.try_cleanup_dead_nodes();
+        if cleanup.cleanups > 0 || cleanup.failed_cleanups > 0 {
+            tracing::info!(
+                prefix = %self.prefix,
+                removed = cleanup.cleanups,
+                failed = cleanup.failed_cleanups,
+                "removed stale resources of dead iceoryx2 nodes on the way out"
+            );
+        }
+    }
+}
+
 impl StopHandle {
     /// Every waiter of the transport reports shutdown from its next pass on
     /// (at the latest when its current wait times out).

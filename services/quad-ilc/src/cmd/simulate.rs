@@ -58,8 +58,7 @@ pub fn run(args: Args) -> ExitCode {
     let mut collector = Collector::default();
     let mut progress = Progress::new(total_iterations(&cfg));
     let mut incremental = quad_ilc_outputs::IncrementalSummary::new(&args.run.out, &cfg);
-    let mut monitors: Vec<&mut dyn Monitor> =
-        vec![&mut collector, &mut progress, &mut incremental];
+    let mut monitors: Vec<&mut dyn Monitor> = vec![&mut collector, &mut progress, &mut incremental];
     if let Some(r) = recording.as_mut() {
         monitors.insert(0, r);
     }
