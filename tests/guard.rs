@@ -122,3 +122,29 @@ fn dropping_the_guard_of_a_real_time_launch_kills_every_process_of_the_run() {
     assert!(status.success(), "launch after the kill failed:\n{stderr}");
     support::assert_clean(&prefix);
 }
+
+#[test]
+fn a_descendant_in_a_group_of_its_own_that_ignores_sigterm_is_killed_too() {
+    // As a launcher's service: its own process group, and a hung one.
+    let mut g = Guard::spawn(Command::new("sh").args([
+        "-c",
+        "setsid sh -c \"trap '' TERM; exec sleep 300\" & echo $!; sleep 300",
+    ]));
+    let other: u32 = g
+        .stdout_lines()
+        .next_within(Duration::from_secs(10))
+        .expect("the shell prints the pid of its background job")
+        .trim()
+        .parse()
+        .expect("a pid");
+    let left = support::poll_until(GONE, Duration::from_millis(10), || {
+        (!support::group_members(g.pid()).contains(&other)).then_some(())
+    });
+    assert!(left.is_some(), "setsid took it out of the group");
+    assert!(support::alive(other));
+    drop(g);
+    let gone = support::poll_until(GONE, Duration::from_millis(10), || {
+        (!support::alive(other)).then_some(())
+    });
+    assert!(gone.is_some(), "the descendant {other} survived its guard");
+}

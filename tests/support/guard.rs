@@ -145,8 +145,19 @@ impl Guard {
     }
 
     fn kill_group(&self) {
+        // The launcher's services live in groups of their own: they are found
+        // as descendants first (before their parent dies and init adopts them)
+        // and their groups killed too, so nothing of a timed-out test survives.
+        let others: Vec<u32> = crate::procs::descendants(self.pgid)
+            .into_iter()
+            .filter(|&p| p != self.pgid)
+            .collect();
         // ESRCH: nothing left in the group.
         let _ = killpg(Pid::from_raw(self.pgid as i32), Signal::SIGKILL);
+        for pid in others {
+            let _ = killpg(Pid::from_raw(pid as i32), Signal::SIGKILL);
+            let _ = nix::sys::signal::kill(Pid::from_raw(pid as i32), Signal::SIGKILL);
+        }
     }
 
     fn wait_group_gone(&self) {

@@ -70,6 +70,35 @@ pub fn group_members(pgid: u32) -> Vec<u32> {
         .collect()
 }
 
+/// Every live descendant of `pid` (children, their children, …), found by
+/// their parent pids: processes that left `pid`'s group (the launcher starts
+/// each service in a group of its own) are still its descendants.
+pub fn descendants(pid: u32) -> Vec<u32> {
+    let parents: Vec<(u32, u32)> = all_pids()
+        .filter_map(|p| parent(p).map(|pp| (p, pp)))
+        .collect();
+    let mut found = vec![pid];
+    let mut i = 0;
+    while i < found.len() {
+        let of = found[i];
+        found.extend(parents.iter().filter(|(_, pp)| *pp == of).map(|(p, _)| *p));
+        i += 1;
+    }
+    found.remove(0);
+    found.retain(|&p| alive(p));
+    found
+}
+
+/// The parent pid of `pid` (`pid (comm) state ppid …`).
+fn parent(pid: u32) -> Option<u32> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    text[text.rfind(')')? + 1..]
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
+}
+
 /// Every pid in /proc except this test's own.
 fn all_pids() -> impl Iterator<Item = u32> {
     let me = std::process::id();
