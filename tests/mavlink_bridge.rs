@@ -846,7 +846,10 @@ fn fly_with_the_bridge_and_stop(stop: Signal) {
         let gone = support::poll_until(Duration::from_secs(1), Duration::from_millis(5), || {
             children.iter().all(|&p| !support::alive(p)).then_some(())
         });
-        assert!(gone.is_some(), "children outlived the launcher: {children:?}");
+        assert!(
+            gone.is_some(),
+            "children outlived the launcher: {children:?}"
+        );
     }
     support::assert_clean(&prefix);
     drop(encoder);

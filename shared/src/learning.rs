@@ -343,8 +343,9 @@ impl SafetyConfig {
             let p_bar = correction.synthesize(t, omega0).0;
             let p_hat = maneuver.sample_scaled(t, lambda).position + p_bar;
             for a in 0..3 {
-                // Written so that NaN fails too.
-                if !(p_bar[a].abs() <= self.max_correction_m) {
+                // NaN fails too.
+                let within = p_bar[a].abs() <= self.max_correction_m;
+                if !within {
                     return Err(format!(
                         "the correction reaches {} m on {} (safety.max_correction_m = {} m; {})",
                         p_bar[a],
@@ -353,7 +354,8 @@ impl SafetyConfig {
                         largest(a)
                     ));
                 }
-                if !(p_hat[a] >= self.volume_min_m[a] && p_hat[a] <= self.volume_max_m[a]) {
+                let inside = p_hat[a] >= self.volume_min_m[a] && p_hat[a] <= self.volume_max_m[a];
+                if !inside {
                     return Err(format!(
                         "the corrected set point reaches {} = {} m, outside the flight volume {}..{} m (safety.volume_*_m; {})",
                         AXES[a],
