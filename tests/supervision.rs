@@ -333,3 +333,27 @@ fn a_full_disk_keeps_every_iteration_and_a_readable_recording() {
     assert!(messages > 1000, "{messages}");
     assert_clean(&prefix);
 }
+
+/// Item 6 for `simulate`: a signal ends the in-process run with its results.
+#[test]
+fn a_signal_to_simulate_ends_it_with_its_results_and_128_plus_n() {
+    let (_, dir) = support::unique("simsig");
+    let cfg = support::write_config(&dir, "long.toml", "[experiment]\niterations = 10000\n");
+    for (signal, code) in [(Signal::SIGHUP, 129), (Signal::SIGTERM, 143)] {
+        let out = dir.join(format!("out-{code}"));
+        let mut g = Guard::spawn(&mut support::simulate_cmd(&cfg, &out));
+        let lines = g.stderr_lines();
+        lines.wait_for("iteration   5", Duration::from_secs(120));
+        g.signal(signal);
+        let (status, _, _) = g.wait_bounded(Duration::from_secs(60));
+        assert_eq!(status.code(), Some(code), "{:?}", lines.rest());
+        let n = summary(&out)["iterations"].as_array().unwrap().len();
+        assert!((6..10000).contains(&n), "{n} iterations");
+        assert!(out.join("report.md").is_file() && out.join("corrections.toml").is_file());
+        let bytes = std::fs::read(out.join("recording.mcap")).unwrap();
+        assert!(
+            mcap::Summary::read(&bytes).unwrap().is_some(),
+            "a closed MCAP"
+        );
+    }
+}

@@ -322,6 +322,14 @@ impl Monitor for Tee<'_> {
             m.on_correction(c);
         }
     }
+    fn on_transition(&mut self, t: &quad_ilc_core::mission::Transition) {
+        for m in &mut self.0 {
+            m.on_transition(t);
+        }
+    }
+    fn stop_requested(&mut self) -> bool {
+        self.0.iter_mut().any(|m| m.stop_requested())
+    }
 }
 
 /// How the run was made, for the report.

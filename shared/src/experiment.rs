@@ -460,6 +460,11 @@ pub trait Monitor {
     fn on_correction(&mut self, _correction: &Correction) {}
     /// Called at every change of flight phase, before the tick's record.
     fn on_transition(&mut self, _transition: &Transition) {}
+    /// Asked before every tick: `true` ends the run there, in the air (the
+    /// caller's stop, e.g. a signal; the run's own ends are the mission's).
+    fn stop_requested(&mut self) -> bool {
+        false
+    }
 }
 
 /// A monitor that ignores everything.
@@ -600,7 +605,7 @@ pub fn run_in_process_with(
     let mut tick = 0u64;
     loop {
         let t = tick_time(tick, rate);
-        if t > limit {
+        if t > limit || monitor.stop_requested() {
             break;
         }
         let truth = plant.state_sample(tick, t);

@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 pub mod corrections;
 pub mod latency;
 pub use latency::LatencyLog;
-pub use quad_ilc_transport::signal_exit_code;
+pub use quad_ilc_transport::{shutdown_requested, signal_exit_code};
 pub mod sched;
 
 pub mod topics;

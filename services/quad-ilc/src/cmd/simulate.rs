@@ -58,7 +58,15 @@ pub fn run(args: Args) -> ExitCode {
     let mut collector = Collector::default();
     let mut progress = Progress::new(total_iterations(&cfg));
     let mut incremental = quad_ilc_outputs::IncrementalSummary::new(&args.run.out, &cfg);
-    let mut monitors: Vec<&mut dyn Monitor> = vec![&mut collector, &mut progress, &mut incremental];
+    // SIGINT, SIGTERM and SIGHUP end the run at the next tick, with its results.
+    quad_ilc_kit::shutdown_requested();
+    let mut signals = SignalStop::default();
+    let mut monitors: Vec<&mut dyn Monitor> = vec![
+        &mut collector,
+        &mut progress,
+        &mut incremental,
+        &mut signals,
+    ];
     if let Some(r) = recording.as_mut() {
         monitors.insert(0, r);
     }
@@ -99,7 +107,12 @@ pub fn run(args: Args) -> ExitCode {
             out.preflight.missing().join(", ")
         );
     }
-    if !out.finished {
+    if signals.stopped {
+        quad_ilc_outputs::say!(
+            "interrupted after {:.1} s simulated: writing what the run has",
+            out.sim_time_s
+        );
+    } else if !out.finished {
         quad_ilc_outputs::say!(
             "warning: the schedule did not complete ({:.1} s simulated, {})",
             out.sim_time_s,
@@ -156,5 +169,26 @@ pub fn run(args: Args) -> ExitCode {
         (false, false) => "summary.json, report.md, corrections.toml, recording.mcap, figures/",
     };
     quad_ilc_outputs::say!("outputs in {}: {files}", args.run.out.display());
+    if signals.stopped {
+        return ExitCode::from(quad_ilc_kit::signal_exit_code());
+    }
     ExitCode::SUCCESS
+}
+
+/// Ends the in-process run when a termination signal came (checked every
+/// 200 ticks: the signal handler's state sits behind a lock).
+#[derive(Debug, Default)]
+struct SignalStop {
+    ticks: u64,
+    stopped: bool,
+}
+
+impl Monitor for SignalStop {
+    fn stop_requested(&mut self) -> bool {
+        self.ticks += 1;
+        if self.ticks % 200 == 0 && quad_ilc_kit::shutdown_requested() {
+            self.stopped = true;
+        }
+        self.stopped
+    }
 }
