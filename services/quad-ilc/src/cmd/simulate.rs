@@ -186,7 +186,7 @@ struct SignalStop {
 impl Monitor for SignalStop {
     fn stop_requested(&mut self) -> bool {
         self.ticks += 1;
-        if self.ticks % 200 == 0 && quad_ilc_kit::shutdown_requested() {
+        if self.ticks.is_multiple_of(200) && quad_ilc_kit::shutdown_requested() {
             self.stopped = true;
         }
         self.stopped
