@@ -319,6 +319,7 @@ fn bad_bench_and_prefix_arguments_and_unbounded_files_are_exit_2() {
     let out = dir.join("bench");
     let file = support::write_config(&dir, "a-file", "x");
     let long = "p".repeat(300);
+    let no_room = "p".repeat(60);
     let cases: Vec<Vec<&str>> = vec![
         vec!["bench", "--rate", "0"],
         vec!["bench", "--rate", "nan"],
@@ -328,6 +329,7 @@ fn bad_bench_and_prefix_arguments_and_unbounded_files_are_exit_2() {
         vec!["bench", "--prefix", ""],
         vec!["bench", "--prefix", "a b"],
         vec!["bench", "--prefix", &long],
+        vec!["bench", "--prefix", &no_room],
         vec!["bench", "--prefix", "a/b"],
         vec!["bench", "--prefix", "../x"],
         vec!["ctl", "start", "--prefix", "a/b"],

@@ -327,6 +327,17 @@ fn plan(args: &Args) -> anyhow::Result<Plan> {
     // --rate, --duration, --warmup, --hot-duration and --fifo are checked by
     // their parsers (exit 2); what is left is checked here, also exit 2.
     let usage = |m: String| anyhow::Error::new(quad_ilc_kit::UsageError(m));
+    // The phases run under `{prefix}-pp-spin` and the like: room for the suffix.
+    if let Some(p) = args
+        .prefix
+        .as_ref()
+        .filter(|p| p.len() + 8 > quad_ilc_core::config::MAX_PREFIX_LEN)
+    {
+        return Err(usage(format!(
+            "--prefix {p}: the bench's prefix has at most {} characters (its phases add a suffix)",
+            quad_ilc_core::config::MAX_PREFIX_LEN - 8
+        )));
+    }
     if out.exists() && !out.is_dir() {
         return Err(usage(format!(
             "--out {} is a file, not a folder",
