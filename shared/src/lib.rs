@@ -16,7 +16,7 @@
 //! | [`learning`] | (18)–(19), (29), (30), Section V-B |
 //! | [`identification`] | Section VIII's outlook: Ĝ identified from the flights, a step size per harmonic |
 //! | [`experiment`] | the in-process composition (the reference run) |
-//! | [`mission`] | takeoff, hover, entry, exit, land and abort around the learning (not yet wired) |
+//! | [`mission`] | takeoff, hover, entry, exit, land and abort around the learning, and the run's time limit |
 //! | [`msg`] | the samples the processes exchange |
 //! | [`config`], [`validate`] | the typed TOML configuration and its range checks |
 //! | [`corrections`] | the format of a learnt correction saved to a file |
