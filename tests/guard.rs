@@ -12,7 +12,13 @@ const GONE: Duration = Duration::from_secs(5);
 
 /// A shell with a background grandchild; returns the guard and the grandchild's pid.
 fn shell_with_grandchild() -> (Guard, u32) {
-    let mut g = Guard::spawn(Command::new("sh").args(["-c", "sleep 300 & echo $!; sleep 300"]));
+    shell_with_background("sleep 300")
+}
+
+/// A shell running `job` in the background; returns the guard and the job's pid.
+fn shell_with_background(job: &str) -> (Guard, u32) {
+    let script = format!("{job} & echo $!; sleep 300");
+    let mut g = Guard::spawn(Command::new("sh").args(["-c", &script]));
     let grandchild: u32 = g
         .stdout_lines()
         .next_within(Duration::from_secs(10))
@@ -126,17 +132,7 @@ fn dropping_the_guard_of_a_real_time_launch_kills_every_process_of_the_run() {
 #[test]
 fn a_descendant_in_a_group_of_its_own_that_ignores_sigterm_is_killed_too() {
     // As a launcher's service: its own process group, and a hung one.
-    let mut g = Guard::spawn(Command::new("sh").args([
-        "-c",
-        "setsid sh -c \"trap '' TERM; exec sleep 300\" & echo $!; sleep 300",
-    ]));
-    let other: u32 = g
-        .stdout_lines()
-        .next_within(Duration::from_secs(10))
-        .expect("the shell prints the pid of its background job")
-        .trim()
-        .parse()
-        .expect("a pid");
+    let (g, other) = shell_with_background("setsid sh -c \"trap '' TERM; exec sleep 300\"");
     let left = support::poll_until(GONE, Duration::from_millis(10), || {
         (!support::group_members(g.pid()).contains(&other)).then_some(())
     });

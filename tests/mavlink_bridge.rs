@@ -828,10 +828,7 @@ fn fly_with_the_bridge_and_stop(stop: Signal) {
         );
         std::thread::sleep(Duration::from_millis(100));
     }
-    let children: Vec<u32> = support::pids_with(&prefix)
-        .into_iter()
-        .filter(|&p| p != launch.pid())
-        .collect();
+    let children = support::children_of_run(&prefix, launch.pid());
     launch.signal(stop);
     let (status, _, _) = launch.wait_bounded(Duration::from_secs(20));
     if stop == Signal::SIGINT {

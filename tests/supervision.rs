@@ -24,14 +24,6 @@ fn real_time() -> std::sync::MutexGuard<'static, ()> {
 const LONG_RT: &str =
     "[experiment]\nlambda = 0.7\niterations = 10000\n[launch]\nclock = \"real-time\"\n";
 
-/// The pids of the run's processes other than the launcher `launcher`.
-fn children(prefix: &str, launcher: u32) -> Vec<u32> {
-    support::pids_with(prefix)
-        .into_iter()
-        .filter(|&p| p != launcher)
-        .collect()
-}
-
 fn summary(dir: &Path) -> serde_json::Value {
     let path = dir.join("summary.json");
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
@@ -50,7 +42,7 @@ fn killing_the_launcher_takes_every_child_down_and_the_prefix_runs_again() {
     let mut g = Guard::spawn(&mut launch_cmd(&cfg, &dir.join("out"), &prefix));
     let lines = g.stderr_lines();
     lines.wait_for("phase learning", Duration::from_secs(60));
-    let kids = children(&prefix, g.pid());
+    let kids = support::children_of_run(&prefix, g.pid());
     assert_eq!(kids.len(), 6, "five services and the recorder: {kids:?}");
     g.signal(Signal::SIGKILL);
     let start = Instant::now();
@@ -85,7 +77,7 @@ fn a_prefix_in_use_is_refused_at_once_and_the_first_run_is_unharmed() {
     let mut first = Guard::spawn(&mut launch_cmd(&cfg, &dir.join("first"), &prefix));
     let lines = first.stderr_lines();
     lines.wait_for("iteration   0", Duration::from_secs(90));
-    let kids = children(&prefix, first.pid());
+    let kids = support::children_of_run(&prefix, first.pid());
     let start = Instant::now();
     let second = launch_cmd(&cfg, &dir.join("second"), &prefix)
         .output()

@@ -41,10 +41,10 @@ use std::time::Duration;
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Measured time of each series, s (after the warm-up; 0 < s ≤ 3600).
-    #[arg(long, default_value_t = 10.0, value_parser = |s: &str| number(s, 0.0, 3600.0, false, "s"))]
+    #[arg(long, default_value_t = 10.0, value_parser = |s: &str| quad_ilc_kit::parse_number(s, 0.0, 3600.0, false, "s"))]
     pub duration: f64,
     /// Control rate, Hz (10–10000); mocap frames come at the same rate.
-    #[arg(long, default_value_t = 200.0, value_parser = |s: &str| number(s, 10.0, 10_000.0, true, "Hz"))]
+    #[arg(long, default_value_t = 200.0, value_parser = |s: &str| quad_ilc_kit::parse_number(s, 10.0, 10_000.0, true, "Hz"))]
     pub rate: f64,
     /// Output folder: bench.json, latency.svg/png, hops.svg/png, logs/, latency/, udp/.
     #[arg(long)]
@@ -85,10 +85,10 @@ pub struct Args {
     #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]
     pub fifo: u8,
     /// Warm-up before each measured series, s (0–60).
-    #[arg(long, default_value_t = 1.0, value_parser = |s: &str| number(s, 0.0, 60.0, true, "s"))]
+    #[arg(long, default_value_t = 1.0, value_parser = |s: &str| quad_ilc_kit::parse_number(s, 0.0, 60.0, true, "s"))]
     pub warmup: f64,
     /// Duration of the back-to-back ping-pong, s (0–600).
-    #[arg(long, default_value_t = 2.0, value_parser = |s: &str| number(s, 0.0, 600.0, true, "s"))]
+    #[arg(long, default_value_t = 2.0, value_parser = |s: &str| quad_ilc_kit::parse_number(s, 0.0, 600.0, true, "s"))]
     pub hot_duration: f64,
     /// Experiment configuration the pipeline flies (default: the built-in
     /// defaults); its rates and clock are overridden.
@@ -289,17 +289,6 @@ struct HelperCli<A: clap::Args> {
 pub fn helper_main<A: clap::Args>(body: fn(A) -> anyhow::Result<()>) -> ExitCode {
     let args = <HelperCli<A> as clap::Parser>::parse().args;
     exit(quad_ilc_kit::exit_with_parent().and_then(|()| body(args)))
-}
-
-/// A number of `unit` within `lo..=hi` (`lo` excluded unless `with_lo`):
-/// the value parser of the bench's numeric flags (a bad one exits 2).
-fn number(s: &str, lo: f64, hi: f64, with_lo: bool, unit: &str) -> Result<f64, String> {
-    let open = if with_lo { "[" } else { "(" };
-    match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() && v <= hi && (v > lo || (with_lo && v == lo)) => Ok(v),
-        Ok(v) => Err(format!("must be within {open}{lo}, {hi}] {unit} (got {v})")),
-        Err(_) => Err(format!("expected a number of {unit}, got {s:?}")),
-    }
 }
 
 /// The exit of a bench process: 0, 128 + n after signal n (130 for Ctrl-C), 2

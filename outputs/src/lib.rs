@@ -157,7 +157,12 @@ impl IncrementalSummary {
 
     /// Rewrites the summary with `records` and the phases of `mission` so far.
     pub fn update(&mut self, records: &[IterationRecord], mission: &MissionLog) {
-        if let Err(e) = write_summary(&self.out, &self.cfg, records, mission) {
+        let written = write_summary(&self.out, &self.cfg, records, mission);
+        self.warn_once(written);
+    }
+
+    fn warn_once(&mut self, written: anyhow::Result<()>) {
+        if let Err(e) = written {
             if !std::mem::replace(&mut self.warned, true) {
                 say!("warning: the summary could not be updated: {e:#}");
             }
@@ -166,12 +171,13 @@ impl IncrementalSummary {
 }
 
 impl Monitor for IncrementalSummary {
+    /// Keeps the iterations itself (`simulate`); the phases come at the end.
     fn on_status(&mut self, status: &LearnerStatus) {
         if status.has(Event::Measured) {
             self.records.push(IterationRecord::from_status(status));
-            let records = std::mem::take(&mut self.records);
-            self.update(&records, &MissionLog::default());
-            self.records = records;
+            let written =
+                write_summary(&self.out, &self.cfg, &self.records, &MissionLog::default());
+            self.warn_once(written);
         }
     }
 }

@@ -13,15 +13,17 @@ use std::path::Path;
 
 /// What a run writes into its folder (`simulate` and `launch`); `--force`
 /// removes exactly these.
+/// (`config.toml` is the launcher's `RESOLVED_FILE`; the launcher depends on
+/// this crate, not the other way round.)
 pub const RUN_ENTRIES: [&str; 8] = [
-    "summary.json",
+    crate::SUMMARY_FILE,
     "report.md",
-    "corrections.toml",
-    "recording.mcap",
+    quad_ilc_core::corrections::FILE,
+    quad_ilc_recorder::MCAP_FILE,
     "config.toml",
     "figures",
     "logs",
-    "csv",
+    quad_ilc_recorder::CSV_DIR,
 ];
 
 /// Makes `out` ready for a new run: created if missing; if it already holds

@@ -18,7 +18,8 @@ pub use guard::Guard;
 pub use lines::Lines;
 pub use nix::sys::signal::Signal;
 pub use procs::{
-    alive, group_members, pid_named, pids_with, poll_until, signal, wait_no_processes,
+    alive, children_of_run, group_members, pid_named, pids_with, poll_until, signal,
+    wait_no_processes,
 };
 
 use std::time::Duration;

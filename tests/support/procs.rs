@@ -43,6 +43,14 @@ pub fn pids_with(needle: &str) -> Vec<u32> {
     out
 }
 
+/// The processes of the run `prefix` other than its launcher `launcher`.
+pub fn children_of_run(prefix: &str, launcher: u32) -> Vec<u32> {
+    pids_with(prefix)
+        .into_iter()
+        .filter(|&p| p != launcher)
+        .collect()
+}
+
 /// The process whose command line mentions `needle` and whose name (`comm`) is `name`.
 pub fn pid_named(needle: &str, name: &str) -> Option<u32> {
     pids_with(needle).into_iter().find(|p| {

@@ -127,10 +127,18 @@ impl CommonArgs {
 /// A command-line duration in seconds: a finite number, 0–1e9 (clap reports
 /// anything else in one line and exits 2).
 pub fn parse_seconds(s: &str) -> Result<f64, String> {
+    parse_number(s, 0.0, 1e9, true, "s")
+}
+
+/// A command-line number of `unit` within `lo..=hi` (`lo` itself excluded
+/// unless `with_lo`), finite: the value parser of numeric flags (clap reports
+/// anything else in one line and exits 2).
+pub fn parse_number(s: &str, lo: f64, hi: f64, with_lo: bool, unit: &str) -> Result<f64, String> {
+    let open = if with_lo { "[" } else { "(" };
     match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() && (0.0..=1e9).contains(&v) => Ok(v),
-        Ok(v) => Err(format!("expected seconds in 0..=1e9, got {v}")),
-        Err(_) => Err(format!("expected a number of seconds, got {s:?}")),
+        Ok(v) if v.is_finite() && v <= hi && (v > lo || (with_lo && v == lo)) => Ok(v),
+        Ok(v) => Err(format!("must be within {open}{lo}, {hi}] {unit} (got {v})")),
+        Err(_) => Err(format!("expected a number of {unit}, got {s:?}")),
     }
 }
 
