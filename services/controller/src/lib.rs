@@ -62,7 +62,9 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     let periods = kit.publisher(topics::PERIOD)?;
     let active = kit.publisher(topics::ACTIVE_CORRECTION)?;
     let mission_status = kit.publisher(topics::MISSION_STATUS)?;
-    let operator = kit.subscriber(topics::OPERATOR)?;
+    // Operator requests and corrections are read after each tick's
+    // estimates in real time (side inputs): only the estimates wake the loop.
+    let operator = kit.side_subscriber(topics::OPERATOR)?;
     // On hardware the mission waits for the vehicle's own report of armed and
     // OFFBOARD (`mission.require_armed_offboard`) and watches the link.
     let link = (cfg.launch.vehicle == "mavlink-bridge")
@@ -76,15 +78,17 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
         });
     }
     let estimates = kit.subscriber(topics::ESTIMATE)?;
-    let corrections = kit.subscriber(topics::CORRECTION)?;
+    let corrections = kit.side_subscriber(topics::CORRECTION)?;
     let statuses = kit.subscriber(topics::LEARNER_STATUS)?;
     // The vehicle and the observer take commands; the learner takes the rest.
     kit.wait_for_subscribers(&[(&commands, 2), (&setpoints, 1), (&periods, 1)])?;
     let mut waiter = kit.waiter();
     let mut latency = kit.latency_log();
     let est_key = waiter.attach_with_deadline(&estimates, secs(cfg.launch.stale_timeout_s))?;
-    waiter.attach(&corrections)?;
-    waiter.attach(&operator)?;
+    if clock == ClockMode::Lockstep {
+        waiter.attach(&corrections)?;
+        waiter.attach(&operator)?;
+    }
     // The learner's verdicts wake only the lockstep hand-off, never the loop.
     let status_reactor = kit.transport.reactor()?;
     let mut status_waiter = status_reactor.waiter();

@@ -10,6 +10,7 @@ use iceoryx2::port::{publisher, subscriber, BackpressureAction, BackpressureInfo
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use std::fmt::Debug;
+use std::time::Duration;
 
 /// Event id of "a sample was sent".
 pub(crate) const EVENT_SAMPLE: EventId = EventId::new(0);
@@ -304,6 +305,32 @@ impl<T: Message> Subscriber<T> {
     }
 }
 
+impl<T: Message> Subscriber<T> {
+    /// Empties the listener, after blocking in it for up to `block` if given:
+    /// how many event ids it held (an interrupted wait counts as one), and
+    /// whether a publisher left or died meanwhile.
+    fn empty(&self, block: Option<Duration>) -> Result<(u64, bool)> {
+        let Some(listener) = &self.listener else {
+            return Ok((0, false));
+        };
+        let mut publisher_left = false;
+        let seen = |activation: iceoryx2::port::EventActivation| {
+            if activation.id == EVENT_PUBLISHER_LEFT || activation.id == EVENT_PUBLISHER_DIED {
+                publisher_left = true;
+            }
+        };
+        let result = match block {
+            None => listener.try_wait(seen),
+            Some(timeout) => listener.timed_wait(seen, timeout),
+        };
+        match result {
+            Ok(events) => Ok((events, publisher_left)),
+            Err(ListenerWaitError::InterruptSignal) => Ok((1, publisher_left)),
+            Err(e) => Err(self.receive_error(e)),
+        }
+    }
+}
+
 /// What a [`Waiter`](crate::Waiter) needs from a subscriber, independent of `T`.
 pub(crate) trait Attachable {
     fn listener(&self) -> Option<&Listener<ipc::Service>>;
@@ -311,6 +338,9 @@ pub(crate) trait Attachable {
     /// Empties the listener: how many event ids it held, and whether a
     /// publisher left or died meanwhile.
     fn drain(&self) -> Result<(u64, bool)>;
+    /// Blocks in the listener itself for at most `timeout` (one receive, no
+    /// wait set), then empties it: what [`Attachable::drain`] returns.
+    fn block(&self, timeout: Duration) -> Result<(u64, bool)>;
     fn topic(&self) -> &str;
 }
 
@@ -324,19 +354,11 @@ impl<T: Message> Attachable for Subscriber<T> {
     }
 
     fn drain(&self) -> Result<(u64, bool)> {
-        let Some(listener) = &self.listener else {
-            return Ok((0, false));
-        };
-        let mut publisher_left = false;
-        match listener.try_wait(|activation| {
-            if activation.id == EVENT_PUBLISHER_LEFT || activation.id == EVENT_PUBLISHER_DIED {
-                publisher_left = true;
-            }
-        }) {
-            Ok(events) => Ok((events, publisher_left)),
-            Err(ListenerWaitError::InterruptSignal) => Ok((1, publisher_left)),
-            Err(e) => Err(self.receive_error(e)),
-        }
+        self.empty(None)
+    }
+
+    fn block(&self, timeout: Duration) -> Result<(u64, bool)> {
+        self.empty(Some(timeout))
     }
 
     fn topic(&self) -> &str {

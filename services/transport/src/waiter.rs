@@ -14,6 +14,11 @@ use std::time::{Duration, Instant};
 /// Most attachments (subscribers and intervals) one [`Waiter`] can hold.
 pub const MAX_ATTACHMENTS: usize = 64;
 
+/// Longest single block in a listener ([`Waiter`]'s direct path): the
+/// latency with which a stop flag set by another thread is seen there
+/// (signals interrupt the block at once).
+const DIRECT_BLOCK_MAX: Duration = Duration::from_millis(100);
+
 /// Owns the iceoryx2 `WaitSet` that [`Waiter`]s attach to.
 ///
 /// Split from the [`Waiter`] because iceoryx2's attachment guards borrow the
@@ -61,6 +66,7 @@ impl Reactor {
             spin: Duration::ZERO,
             to_drain: 0,
             left: 0,
+            stalls: 0,
         }
     }
 }
@@ -178,6 +184,8 @@ pub struct Waiter<'r, 'a> {
     to_drain: u64,
     /// Publishers seen leaving while draining, reported by the next wake.
     left: u64,
+    /// Blocks in a listener that ran to their timeout with a sample pending.
+    stalls: u64,
 }
 
 impl std::fmt::Debug for Waiter<'_, '_> {
@@ -268,6 +276,14 @@ impl<'r, 'a> Waiter<'r, 'a> {
             .map_err(|e| attach_error("<interval>", e))?;
         self.slots.push(Slot::Interval(guard));
         Ok(key)
+    }
+
+    /// Blocks in a listener (the direct path of a wait for one subscriber)
+    /// that ran to their timeout although a sample was pending: a lost
+    /// notification, recovered at the timeout (at most [`DIRECT_BLOCK_MAX`]
+    /// late). Zero unless iceoryx2's event protocol loses a wake-up.
+    pub fn stalls(&self) -> u64 {
+        self.stalls
     }
 
     /// Before blocking, poll the attached subscribers for up to `spin`
@@ -382,6 +398,14 @@ impl<'r, 'a> Waiter<'r, 'a> {
             } else {
                 remaining(end).min(self.until_next_deadline())
             };
+            if pending == 0 {
+                if let Some(i) = self.direct_slot(mask) {
+                    if let Some(wake) = self.wait_direct(i, block, mask, end, drained)? {
+                        return Ok(wake);
+                    }
+                    continue;
+                }
+            }
 
             let mut wake = Wake::default();
             let mut fired = 0u64;
@@ -435,6 +459,81 @@ impl<'r, 'a> Waiter<'r, 'a> {
             // a spurious pacer wake-up or news outside `mask`: wait for the
             // rest of the timeout (emptying what fired first).
         }
+    }
+
+    /// The one attachment `mask` selects, if it is a subscriber: such a wait
+    /// blocks in that subscriber's listener itself ([`Waiter::wait_direct`]).
+    fn direct_slot(&self, mask: u64) -> Option<usize> {
+        let mut found = None;
+        for (i, slot) in self.slots.iter().enumerate() {
+            if mask & (1u64 << i) == 0 {
+                continue;
+            }
+            match slot {
+                Slot::Subscriber(..) if found.is_none() => found = Some(i),
+                _ => return None,
+            }
+        }
+        found
+    }
+
+    /// One block of [`Waiter::wait_on`] in the listener of slot `i`, the
+    /// only attachment it waits for: one receive on the listener's socket,
+    /// where a pass through the wait set costs an `epoll_wait` and its
+    /// bookkeeping on top (`examples/hop_probe.rs` measures both). The block
+    /// is capped at [`DIRECT_BLOCK_MAX`] so that a shutdown asked for by a
+    /// flag, not a signal, is still seen. `Some` wake when it has news for
+    /// `mask` (or shutdown, or the timeout); `None`: wait on.
+    fn wait_direct(
+        &mut self,
+        i: usize,
+        block: Duration,
+        mask: u64,
+        end: Option<Instant>,
+        drained: u64,
+    ) -> Result<Option<Wake>> {
+        let Slot::Subscriber(sub, _, _) = &self.slots[i] else {
+            return Ok(None);
+        };
+        let bit = 1u64 << i;
+        // A zero receive timeout would block forever: empty instead.
+        let started = Instant::now();
+        let limit = block.min(DIRECT_BLOCK_MAX);
+        let (events, left) = if block.is_zero() {
+            sub.drain()?
+        } else {
+            sub.block(limit)?
+        };
+        if left {
+            self.left |= bit;
+        }
+        let fired = if events > 0 { bit } else { 0 };
+        let mut wake = Wake {
+            data: self.pending()?,
+            publisher_left: std::mem::take(&mut self.left),
+            ..Wake::default()
+        };
+        if events == 0 && !block.is_zero() && wake.data & bit != 0 && started.elapsed() >= limit {
+            // Ran to its timeout with a sample there: its notification was lost.
+            self.stalls += 1;
+        }
+        // As after a wait-set pass: what fired, and what holds data, is
+        // emptied before the next block.
+        self.to_drain |= fired | wake.data;
+        let active = wake.data | fired | drained;
+        self.update_deadlines(&mut wake, active);
+        if signal::shutdown_requested() || self.stop.load(Ordering::SeqCst) {
+            wake.shutdown = true;
+            return Ok(Some(wake));
+        }
+        if wake.has_news(mask) {
+            return Ok(Some(wake));
+        }
+        if remaining(end).is_zero() {
+            wake.timed_out = true;
+            return Ok(Some(wake));
+        }
+        Ok(None)
     }
 
     /// Empties the listeners in `to_drain`; keeps those that held events for

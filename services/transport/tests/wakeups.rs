@@ -152,5 +152,8 @@ fn the_waiter_loses_no_wake_up_under_a_flood() {
     }
     sender.join().unwrap();
     assert!(observer.sub.try_recv().unwrap().is_none());
+    // The waiter blocks in the listener itself (one attachment): a lost
+    // notification would be recovered at the block's cap, and is counted.
+    assert_eq!(waiter.stalls(), 0, "blocks that missed a pending sample");
     eprintln!("{SAMPLES} samples in {wakes} wake-ups");
 }
