@@ -55,9 +55,10 @@ fn print_needs(cfg: &Config) {
             rate = rate.max(m.inputs(&s).1);
         }
         println!(
-            "  λ {lambda:.2}: nominal maneuver needs thrust {thrust:.2} m/s² (vehicle {:.2}, law {:.2}), rate {:.0} °/s (vehicle {:.0})",
+            "  λ {lambda:.2}: nominal maneuver needs thrust {thrust:.2} m/s² (vehicle {:.2}, law {:.2}: {:.2} on the vehicle), rate {:.0} °/s (vehicle {:.0})",
             cfg.plant.thrust_max_mps2,
             cfg.controller.thrust_max_mps2,
+            cfg.controller.thrust_max_mps2 * cfg.plant.thrust_gain,
             rate.to_degrees(),
             cfg.plant.rate_max_dps
         );

@@ -65,10 +65,12 @@ pub struct PlantConfig {
     pub seed: u64,
     /// Integration rate, Hz; an integer multiple of the control rate. Typical 1000–4000.
     pub rate_hz: f64,
-    /// Maximum mass-normalised thrust of the vehicle, m/s². Typical: 2–10 % above the
-    /// maneuver's design bound. `paper` 18.5 (design 17.65 = 1.8 g: +4.8 %, the margin
-    /// left once the maneuver is "executed as fast as possible, limited by (3)–(4)");
-    /// `ideal` 20.
+    /// Maximum mass-normalised thrust the vehicle produces (propellers at full
+    /// speed), m/s²: a limit on the actual thrust, after `thrust_gain`. Typical:
+    /// 2–10 % above the maneuver's design bound. `paper` 18.5 (design 17.65 = 1.8 g:
+    /// +4.8 %, the margin left once the maneuver is "executed as fast as possible,
+    /// limited by (3)–(4)"); `ideal` 20. A law that is to reach this limit clamps
+    /// at `thrust_max_mps2 / thrust_gain` in its own (miscalibrated) units.
     pub thrust_max_mps2: f64,
     /// Minimum mass-normalised thrust of the vehicle (motors at idle), m/s². Typical 0.5–2.
     pub thrust_min_mps2: f64,
@@ -121,7 +123,9 @@ pub struct PlantConfig {
     /// a = −c·|v|·v with v the airspeed. ½ρC_dA/m; `paper` 0.03 (A ≈ 0.025 m²,
     /// C_d ≈ 1, m = 0.5 kg): 1.1 m/s² at 6 m/s. `ideal` 0.
     pub drag_quadratic_per_m: f64,
-    /// Actual thrust ÷ commanded thrust (miscalibration). Typical 0.95–1.05; 1 disables.
+    /// Actual thrust ÷ commanded thrust (miscalibration of the thrust mapping): the
+    /// vehicle makes `thrust_gain` × the command, within
+    /// [`thrust_min_mps2`, `thrust_max_mps2`]. Typical 0.95–1.05; 1 disables.
     pub thrust_gain: f64,
     /// Delay from command to actuation, s; rounded to the integration step. Typical
     /// 0–0.03. `paper` 0.02: control computer → radio (≈ 10 ms frame and air time)
@@ -227,11 +231,11 @@ impl PlantConfig {
     /// Returns the thrust and the thrust direction n (unit).
     pub fn thrust_needed(&self, acc: Vec3, vel: Vec3) -> (f64, Vec3) {
         let mut n = Vec3::z();
-        let mut thrust = GRAVITY / self.thrust_gain;
+        let mut thrust = GRAVITY;
         for _ in 0..50 {
             let along = n * vel.dot(&n);
             let scale = if self.rotor_slew_per_s > 0.0 {
-                (self.thrust_gain * thrust / GRAVITY).sqrt()
+                (thrust / GRAVITY).sqrt()
             } else {
                 1.0
             };
@@ -239,7 +243,7 @@ impl PlantConfig {
                 + along * (self.drag_vertical_per_s * scale)
                 + vel * (self.drag_quadratic_per_m * vel.norm());
             let f = acc + Vec3::z() * GRAVITY + drag;
-            thrust = f.norm() / self.thrust_gain;
+            thrust = f.norm();
             n = f / f.norm();
         }
         (thrust, n)
@@ -338,7 +342,7 @@ impl Plant {
     /// A vehicle at `position` with `velocity`, level, at hover thrust, at time 0.
     /// `axes` are the nominal closed-loop parameters (only used by the nominal model).
     pub fn new(cfg: PlantConfig, axes: [AxisDynamics; 3], position: Vec3, velocity: Vec3) -> Self {
-        let hover = GRAVITY / cfg.thrust_gain;
+        let hover = GRAVITY;
         let rotor = (hover / cfg.thrust_max_mps2).sqrt();
         let active = HeldCommand {
             active_from: 0.0,
@@ -438,8 +442,7 @@ impl Plant {
         let rates = msg::vec3(cmd.body_rates).map(|w| w.clamp(-max_rate, max_rate));
         let held = HeldCommand {
             active_from: self.time + self.latency_steps() as f64 * self.step(),
-            thrust: cmd
-                .thrust_mps2
+            thrust: (self.cfg.thrust_gain * cmd.thrust_mps2)
                 .clamp(self.cfg.thrust_min_mps2, self.cfg.thrust_max_mps2),
             rates,
             setpoint: msg::vec3(cmd.setpoint_position),
@@ -614,13 +617,13 @@ impl Plant {
         // Rotor drag grows with the propeller speed (blade flapping, induced drag):
         // scaled by n/n_hover when the propellers are modelled.
         let rotor_scale = if self.cfg.rotor_slew_per_s > 0.0 {
-            (self.cfg.thrust_gain * thrust / GRAVITY).sqrt()
+            (thrust / GRAVITY).sqrt()
         } else {
             1.0
         };
         let drag_acc = r * v_rel_body.component_mul(&drag) * rotor_scale
             + airspeed * (self.cfg.drag_quadratic_per_m * airspeed.norm());
-        let acc = thrust_dir * (self.cfg.thrust_gain * thrust) - Vec3::z() * GRAVITY - drag_acc;
+        let acc = thrust_dir * thrust - Vec3::z() * GRAVITY - drag_acc;
         // q̇ = ½ q ⊗ (0, ω), the quaternion form of (2).
         let qd = nalgebra::Vector4::new(
             -0.5 * (q.i * w.x + q.j * w.y + q.k * w.z),
@@ -891,7 +894,7 @@ mod tests {
             ..PlantConfig::profile(Profile::Paper)
         };
         let (hover, up) = cfg.thrust_needed(Vec3::zeros(), Vec3::zeros());
-        assert!((hover - GRAVITY / cfg.thrust_gain).abs() < 1e-12 && up == Vec3::z());
+        assert!((hover - GRAVITY).abs() < 1e-12 && up == Vec3::z());
         // A turn at 5 m/s: the plant, tilted to n at that thrust (propellers at the
         // matching speed), accelerates by what was asked.
         let (v, a) = (Vec3::new(4.0, 3.0, 0.5), Vec3::new(-6.0, 8.0, 1.0));
@@ -900,7 +903,8 @@ mod tests {
         let q = Quat::rotation_between(&Vec3::z(), &n).expect("not antiparallel");
         p.state.q = nalgebra::Vector4::new(q.w, q.i, q.j, q.k);
         p.state.rotor = (thrust / cfg.thrust_max_mps2).sqrt();
-        p.apply(&cmd(thrust, [0.0; 3]));
+        // The command that gives that thrust through the miscalibration.
+        p.apply(&cmd(thrust / cfg.thrust_gain, [0.0; 3]));
         let h = 1e-3;
         p.advance(h);
         let got = (msg::vec3(p.state_sample(0, 0.0).velocity) - v) / h;
