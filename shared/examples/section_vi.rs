@@ -55,7 +55,7 @@ fn print_needs(cfg: &Config) {
             rate = rate.max(m.inputs(&s).1);
         }
         println!(
-            "  λ {lambda:.2}: nominal maneuver needs thrust {thrust:.2} m/s² (vehicle {:.2}, law {:.2}: {:.2} on the vehicle), rate {:.0} °/s (vehicle {:.0})",
+            "  λ {lambda:.2}: nominal maneuver needs thrust {thrust:.2} m/s² (vehicle {:.2}, law {:.2} commanded = {:.2} actual), rate {:.0} °/s (vehicle {:.0})",
             cfg.plant.thrust_max_mps2,
             cfg.controller.thrust_max_mps2,
             cfg.controller.thrust_max_mps2 * cfg.plant.thrust_gain,

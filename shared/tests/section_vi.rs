@@ -64,7 +64,7 @@ fn ideal_config(name: &str) -> Config {
     let text = std::fs::read_to_string(path).expect("launch config exists");
     let text = text
         .replace("profile = \"paper\"", "profile = \"ideal\"")
-        .replace("thrust_max_mps2 = 19.07", "thrust_max_mps2 = 20.0")
+        .replace("thrust_max_mps2 = 18.5", "thrust_max_mps2 = 20.0")
         .replace("rate_max_dps = 550.0", "rate_max_dps = 600.0");
     let cfg = config(&text);
     assert_eq!(cfg.plant.thrust_max_mps2, 20.0, "the ideal profile applied");
