@@ -296,7 +296,7 @@ impl Identifier {
                 .filter(|p| p.observations > 0 && p.omega > 0.0)
                 .copied()
                 .collect();
-            if let Some(m) = fit_axis(&data, self.nominal[axis]) {
+            if let Some(m) = fit_points(&data, self.nominal[axis]) {
                 self.models[axis] = m;
             }
         }
@@ -415,9 +415,11 @@ impl Identifier {
     }
 }
 
-/// Weighted least squares of (τ, ζ, d) to `data` (Levenberg–Marquardt from the
-/// nominal model); None with fewer than two frequencies.
-fn fit_axis(data: &[Estimate], nominal: AxisDynamics) -> Option<FittedAxis> {
+/// Weighted least squares of (τ, ζ, d) to `data` (Levenberg–Marquardt from
+/// `nominal`, no delay), with ±2σ intervals; None with fewer than two
+/// frequencies. The identifier's fit, also used for a direct frequency sweep
+/// (`crate::sweep`).
+pub fn fit_points(data: &[Estimate], nominal: AxisDynamics) -> Option<FittedAxis> {
     if data.len() < 2 {
         return None;
     }

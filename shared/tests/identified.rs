@@ -88,3 +88,57 @@ fn on_the_nominal_plant_the_identified_loop_is_g_of_eq_18() {
     assert_eq!(fit[2].points, 0);
     assert_eq!(fit[2].tau_s, axes[2].tau);
 }
+
+#[test]
+fn the_fitted_delay_and_time_constants_match_a_direct_sweep_of_the_loop() {
+    // Issue 15: on the full plant the fit must agree with the simulated
+    // loop's effective values, measured independently by a sinusoidal sweep
+    // at hover at the frequencies the ramp excited (examples/effective_values.rs
+    // prints the table).
+    use quad_ilc_core::identification::FittedAxis;
+    use quad_ilc_core::maneuver::Maneuver;
+    use quad_ilc_core::sweep::{fit_sweep, frequency_response, SweepConfig};
+    let cfg = launch_config("identified/ramp");
+    let out = run_in_process(&cfg, None, &mut NoMonitor).unwrap();
+    let last = out.statuses.iter().rev().find(|s| s.model == 1).unwrap();
+    let omega0 = 2.0 * std::f64::consts::PI / Maneuver::design(&cfg.maneuver).unwrap().period();
+    let mut omegas: Vec<f64> = cfg
+        .experiment
+        .schedule()
+        .levels
+        .iter()
+        .flat_map(|l| (1..=cfg.learning.harmonics).map(move |k| k as f64 * l.lambda * omega0))
+        .collect();
+    omegas.sort_by(f64::total_cmp);
+    omegas.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
+    let within = |a: f64, b: f64, ca: f64, cb: f64| (a - b).abs() <= (ca * ca + cb * cb).sqrt();
+    for axis in 0..3 {
+        let points = frequency_response(&cfg, axis, &omegas, &SweepConfig::default()).unwrap();
+        let sweep: FittedAxis = fit_sweep(&points, &cfg, axis).unwrap();
+        // The sweep is precise, so the comparison rests on the fit's intervals.
+        assert!(sweep.ci[0] < 0.02 && sweep.ci[2] < 0.01, "{sweep:?}");
+        let (tau, delay, ci) = (
+            last.model_tau_s[axis],
+            last.model_delay_s[axis],
+            last.model_ci[axis],
+        );
+        assert!(
+            within(tau, sweep.tau_s, ci[0], sweep.ci[0]),
+            "axis {axis}: τ {tau} ± {} vs sweep {sweep:?}",
+            ci[0]
+        );
+        assert!(
+            within(delay, sweep.delay_s, ci[2], sweep.ci[2]),
+            "axis {axis}: d {delay} ± {} vs sweep {sweep:?}",
+            ci[2]
+        );
+        // Both see the loop that (18) misses: the sweep's delay is far from 0.
+        assert!(sweep.delay_s > 5.0 * sweep.ci[2], "{sweep:?}");
+    }
+    // The x loop, the best excited, resolves its delay away from (18)'s zero.
+    assert!(
+        last.model_delay_s[0] > last.model_ci[0][2],
+        "{:?}",
+        last.model_ci[0]
+    );
+}
