@@ -495,6 +495,9 @@ pub struct RunOutput {
     /// The preflight conditions at the last tick (what kept a mission that
     /// never took off on the ground).
     pub preflight: PreflightChecks,
+    /// The identifier's estimates Ĝ per axis (x, y, z) at the end, by
+    /// frequency; empty unless `learning.model = "identified"`.
+    pub estimates: [Vec<crate::identification::Estimate>; 3],
 }
 
 /// The vehicle's start: on the floor ([`crate::dynamics::GROUND_Z`]) below the
@@ -601,6 +604,7 @@ pub fn run_in_process_with(
         transitions: Vec::new(),
         outcome: None,
         preflight: PreflightChecks::default(),
+        estimates: Default::default(),
     };
     let mut tick = 0u64;
     loop {
@@ -652,6 +656,9 @@ pub fn run_in_process_with(
     out.ticks = tick;
     out.sim_time_s = tick_time(tick, rate);
     out.preflight = controller.preflight();
+    if let Some(id) = learner.identifier() {
+        out.estimates = [0, 1, 2].map(|axis| id.estimates(axis).to_vec());
+    }
     Ok(out)
 }
 

@@ -597,6 +597,11 @@ pub struct Learner {
 }
 
 impl Learner {
+    /// The identifier (`learning.model = "identified"`), if any.
+    pub fn identifier(&self) -> Option<&Identifier> {
+        self.identifier.as_ref()
+    }
+
     /// Enables the divergence guard and the bounds of `safety` for `maneuver`.
     pub fn with_safety(mut self, safety: SafetyConfig, maneuver: Maneuver) -> Self {
         self.safety = Some((safety, maneuver));

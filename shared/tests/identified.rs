@@ -83,6 +83,25 @@ fn on_the_nominal_plant_the_identified_loop_is_g_of_eq_18() {
         // Within its own confidence interval, which is finite.
         assert!((f.tau_s - axes[axis].tau).abs() <= f.ci[0] && f.ci[0].is_finite());
     }
+    // Every excited harmonic's estimate itself, not only the fit: Ĝ within
+    // 1 % of G (18) at its frequency.
+    for axis in 0..2 {
+        let g = quad_ilc_core::identification::FittedAxis::nominal(axes[axis]);
+        let excited: Vec<_> = out.estimates[axis]
+            .iter()
+            .filter(|e| e.observations > 0)
+            .collect();
+        assert!(excited.len() >= 2, "axis {axis}: {excited:?}");
+        for e in excited {
+            let want = g.response(e.omega);
+            assert!(
+                (e.g - want).norm() <= 0.01 * want.norm(),
+                "axis {axis}, ω {}: Ĝ {} vs G {want}",
+                e.omega,
+                e.g
+            );
+        }
+    }
     // The figure-eight lies in the horizontal plane: z is never excited
     // and keeps the nominal model.
     assert_eq!(fit[2].points, 0);
