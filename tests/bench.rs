@@ -80,6 +80,7 @@ fn run_fields(v: &Value) {
         "ipc_samples",
         "ipc_lost",
         "fifo_priority",
+        "pacer_lead_us",
     ] {
         number(v, key);
     }
@@ -180,6 +181,8 @@ fn a_1khz_real_time_run_loses_no_sample() {
             .args(["bench", "--duration", "3", "--rate", "1000"])
             .args(["--warmup", "0.5", "--hot-duration", "0.2"])
             .args(["--placement", "chain"])
+            // The vehicle's tick spun from 200 µs before (plant-sim's lead).
+            .args(["--pacer-lead-us", "200"])
             .args(["--prefix", &prefix])
             .arg("--out")
             .arg(&out),
@@ -190,6 +193,7 @@ fn a_1khz_real_time_run_loses_no_sample() {
     let v: Value = serde_json::from_str(&text).expect("bench.json is JSON");
     run_fields(&v);
     assert_eq!(v["placement"], "chain");
+    assert_eq!(v["pacer_lead_us"], 200);
     let expected = v["expected"].as_u64().unwrap();
     assert!(
         expected > 100,

@@ -332,6 +332,9 @@ fn bad_bench_and_prefix_arguments_and_unbounded_files_are_exit_2() {
         vec!["bench", "--prefix", &no_room],
         vec!["bench", "--prefix", "a/b"],
         vec!["bench", "--prefix", "../x"],
+        vec!["bench", "--pacer-lead-us", "5000"],
+        vec!["bench", "--rate", "1000", "--pacer-lead-us", "1000"],
+        vec!["bench", "--pacer-lead-us", "-1"],
         vec!["ctl", "start", "--prefix", "a/b"],
         vec![
             "launch",

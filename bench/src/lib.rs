@@ -84,6 +84,13 @@ pub struct Args {
     /// CAP_SYS_NICE or an RLIMIT_RTPRIO that allows it.
     #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]
     pub fifo: u8,
+    /// The vehicle's tick source wakes this long before each tick and spins
+    /// to it, µs (plant-sim's `--pacer-lead-us`; the UDP chain's sender does
+    /// the same): a busy wait of lead ÷ period of a core, which takes the
+    /// kernel's late timer wake-up out of the tick. 0: none (must be below
+    /// the period).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=1_000_000))]
+    pub pacer_lead_us: u64,
     /// Warm-up before each measured series, s (0–60).
     #[arg(long, default_value_t = 1.0, value_parser = |s: &str| quad_ilc_kit::parse_number(s, 0.0, 60.0, true, "s"))]
     pub warmup: f64,
@@ -165,6 +172,8 @@ pub struct Plan {
     pub placement: Placement,
     /// SCHED_FIFO priority of the critical chain (0: normal scheduling).
     pub fifo: u8,
+    /// Lead of the vehicle's tick source, spun (`--pacer-lead-us`).
+    pub pacer_lead: Duration,
     /// Cores of the machine.
     pub cores: usize,
 }
@@ -333,6 +342,14 @@ fn plan(args: &Args) -> anyhow::Result<Plan> {
             out.display()
         )));
     }
+    if args.pacer_lead_us as f64 >= 1e6 / args.rate {
+        return Err(usage(format!(
+            "--pacer-lead-us {} is not below the period at --rate {} Hz ({:.0} µs)",
+            args.pacer_lead_us,
+            args.rate,
+            1e6 / args.rate
+        )));
+    }
     if let Some(p) = args
         .spin_processes
         .iter()
@@ -369,6 +386,7 @@ fn plan(args: &Args) -> anyhow::Result<Plan> {
         spin_processes: args.spin_processes.clone(),
         placement,
         fifo: args.fifo,
+        pacer_lead: Duration::from_micros(args.pacer_lead_us),
         cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
     })
 }

@@ -68,6 +68,12 @@ pub fn run(phase: &Phase) -> anyhow::Result<PipelineRun> {
         if name == "mocap-feed" {
             argv.extend(["--source".to_string(), "sim".to_string()]);
         }
+        if name == "plant-sim" && !phase.plan.pacer_lead.is_zero() {
+            argv.extend([
+                "--pacer-lead-us".to_string(),
+                phase.plan.pacer_lead.as_micros().to_string(),
+            ]);
+        }
         let log = logs_dir.join(format!("{name}.log"));
         specs.push(ChildSpec::new(name, find_binary(name)?, argv, log));
     }

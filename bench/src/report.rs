@@ -12,6 +12,7 @@
 //!
 //! run = strategy, spin_us, spin_processes, pinned (any placement but free),
 //!       placement ("free" | "spread" | "chain"), fifo_priority (0: normal),
+//!       pacer_lead_us (0: the vehicle's tick is the timer's wake-up),
 //!       samples, lost, expected, skipped_ticks   commands received / missing / ticks
 //!                                             run in the window / ticks the vehicle never ran
 //!       end_to_end_us, hops [ {name, kind, from, to, in_end_to_end, lost, …stats} ],
@@ -67,6 +68,7 @@ struct RunJson {
     pinned: bool,
     placement: &'static str,
     fifo_priority: u8,
+    pacer_lead_us: u64,
     samples: u64,
     lost: u64,
     expected: u64,
@@ -152,6 +154,7 @@ fn run_json(plan: &Plan, r: &StrategyResult) -> RunJson {
         pinned: plan.placement != crate::Placement::Free,
         placement: plan.placement.name(),
         fifo_priority: plan.fifo,
+        pacer_lead_us: u64::try_from(plan.pacer_lead.as_micros()).unwrap_or(u64::MAX),
         samples: r.pipeline.samples,
         lost: r.pipeline.lost,
         expected: r.pipeline.expected,
@@ -290,6 +293,13 @@ pub fn print_table(plan: &Plan, machine: &Machine, results: &[StrategyResult]) {
             format!(", SCHED_FIFO {}", plan.fifo)
         } else {
             String::new()
+        } + &if plan.pacer_lead.is_zero() {
+            String::new()
+        } else {
+            format!(
+                ", ticks spun from {} µs before",
+                plan.pacer_lead.as_micros()
+            )
         };
         println!("strategy {}{spin}{pinned}", r.strategy.name());
         println!(

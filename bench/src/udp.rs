@@ -265,6 +265,7 @@ pub fn run(phase: &Phase) -> anyhow::Result<UdpRun> {
         }
         vehicle_core.map(PinnedThread::new).transpose()
     };
+    let lead = phase.plan.pacer_lead;
     let sender = {
         let socket = vehicle.try_clone()?;
         let stop = stop.clone();
@@ -272,7 +273,7 @@ pub fn run(phase: &Phase) -> anyhow::Result<UdpRun> {
             .name("udp-vehicle-send".into())
             .spawn(move || {
                 let _pin = pinned()?;
-                send_states(socket, loopback(mocap_port), period, &stop)
+                send_states(socket, loopback(mocap_port), period, lead, &stop)
             })?
     };
     let receiver = {
@@ -348,6 +349,7 @@ fn send_states(
     socket: UdpSocket,
     to: SocketAddr,
     period: Duration,
+    lead: Duration,
     stop: &AtomicBool,
 ) -> anyhow::Result<()> {
     let mut buf = vec![0u8; std::mem::size_of::<VehicleState>()];
@@ -356,8 +358,15 @@ fn send_states(
     while !stop.load(Ordering::SeqCst) {
         let due = start + period * u32::try_from(tick).unwrap_or(u32::MAX);
         let now = Instant::now();
-        if due > now {
-            std::thread::sleep(due - now);
+        // As plant-sim's pacer: sleep to `lead` before the tick, spin the rest.
+        if due > now + lead {
+            std::thread::sleep(due - now - lead);
+        }
+        while Instant::now() < due && !lead.is_zero() {
+            std::hint::spin_loop();
+        }
+        if lead.is_zero() && due > Instant::now() {
+            std::thread::sleep(due - Instant::now());
         }
         let mut header = Header::new(tick, tick, tick as f64 * period.as_secs_f64(), f64::NAN);
         header.publish_mono_ns = mono_ns();

@@ -47,12 +47,17 @@ fn failsafe_command(law: &PositionController, s: &VehicleState, hold: &Vec3) -> 
 pub struct Options {
     /// Commands older than this make the vehicle fly its failsafe (real time), s.
     pub command_timeout_s: f64,
+    /// Real time: the pacer's timer fires this long before each tick and the
+    /// tick is spun to its grid point (`Pacer::with_lead`), µs; 0: no spin.
+    /// Costs lead ÷ period of a core. Typical 200–1000.
+    pub pacer_lead_us: u64,
 }
 
 impl Default for Options {
     fn default() -> Self {
         Self {
             command_timeout_s: 0.1,
+            pacer_lead_us: 0,
         }
     }
 }
@@ -79,7 +84,10 @@ pub fn run(kit: &ServiceKit, opts: &Options) -> anyhow::Result<()> {
     // late wake-up never shifts the ticks after it; ticks the process was too
     // busy to run are counted, not silently stretched.
     let pacer = match clock {
-        ClockMode::RealTime => Some(Pacer::new(secs(dt))?),
+        ClockMode::RealTime => Some(Pacer::with_lead(
+            secs(dt),
+            Duration::from_micros(opts.pacer_lead_us),
+        )?),
         ClockMode::Lockstep => None,
     };
     let mut waiter = kit.waiter();

@@ -26,6 +26,9 @@ pub struct Pacer {
     // A non-owning view of the timer's descriptor for iceoryx2's wait set.
     fd: FileDescriptor,
     period_ns: u64,
+    /// How long before each grid point the timer fires; the tick is then
+    /// spun to the grid point ([`Pacer::with_lead`]), ns.
+    lead_ns: u64,
     /// `CLOCK_MONOTONIC` of the next grid point not yet reported, ns.
     next_ns: Cell<u64>,
     ticks: Cell<u64>,
@@ -67,6 +70,22 @@ impl Pacer {
     /// Also lowers the calling thread's timer slack to the minimum (1 ns), so
     /// the kernel does not defer its other timed waits by the default 50 µs.
     pub fn new(period: Duration) -> Result<Self> {
+        Self::with_lead(period, Duration::ZERO)
+    }
+
+    /// [`Pacer::new`] whose timer fires `lead` before each grid point; the
+    /// tick is then reported by spinning on the clock to the grid point
+    /// itself. A tick is then as late as the spin (about a microsecond), not
+    /// as the kernel's timer wake-up, which on a virtual machine after a
+    /// few milliseconds of idle can come hundreds of microseconds late. It
+    /// costs `lead ÷ period` of a core: a busy wait, for those who ask for
+    /// it (plant-sim's `--pacer-lead-us`). `lead` must be below `period`.
+    pub fn with_lead(period: Duration, lead: Duration) -> Result<Self> {
+        if lead >= period && !lead.is_zero() {
+            return Err(TransportError::Wait {
+                detail: format!("pacer: lead {lead:?} is not below the period {period:?}"),
+            });
+        }
         if period < Duration::from_micros(1) {
             return Err(TransportError::Wait {
                 detail: format!("pacer: period {period:?} is below 1 µs"),
@@ -88,6 +107,7 @@ impl Pacer {
             timer,
             fd,
             period_ns,
+            lead_ns: u64::try_from(lead.as_nanos()).unwrap_or(u64::MAX),
             next_ns: Cell::new(0),
             ticks: Cell::new(0),
             missed: Cell::new(0),
@@ -102,7 +122,10 @@ impl Pacer {
         let first = now_ns().saturating_add(self.period_ns);
         self.timer
             .set(
-                Expiration::IntervalDelayed(timespec(first), timespec(self.period_ns)),
+                Expiration::IntervalDelayed(
+                    timespec(first - self.lead_ns),
+                    timespec(self.period_ns),
+                ),
                 TimerSetTimeFlags::TFD_TIMER_ABSTIME,
             )
             .map_err(|e| timer_error("cannot arm the timerfd", e))?;
@@ -136,7 +159,7 @@ impl Pacer {
     /// True if the next grid point has passed (reads the clock only; no
     /// system call with the vDSO).
     pub(crate) fn due(&self) -> bool {
-        now_ns() >= self.next_ns.get()
+        now_ns() >= self.next_ns.get() - self.lead_ns
     }
 
     /// Consumes the expirations: true if at least one grid point passed.
@@ -154,6 +177,13 @@ impl Pacer {
                     .next_ns
                     .get()
                     .saturating_add(expirations.saturating_mul(self.period_ns));
+                if self.lead_ns > 0 {
+                    // The timer fired `lead` early: spin to the grid point.
+                    let point = next - self.period_ns;
+                    while now_ns() < point {
+                        std::hint::spin_loop();
+                    }
+                }
                 self.next_ns.set(next);
                 Ok(true)
             }
@@ -211,6 +241,37 @@ mod tests {
         }
         let reported = pacer.ticks() + pacer.missed();
         assert_eq!(pacer.last_tick_ns(), start + reported * 1_000_000);
+    }
+
+    #[test]
+    fn a_pacer_with_lead_fires_early_and_reports_the_tick_at_its_grid_point() {
+        let pacer = Pacer::with_lead(Duration::from_millis(10), Duration::from_millis(3)).unwrap();
+        let point = pacer.next_ns.get();
+        // 1 ms before the grid point the timer (armed 3 ms early) has fired.
+        while now_ns() + 1_000_000 < point {
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        assert!(pacer.due());
+        assert!(pacer.take().unwrap());
+        assert!(now_ns() >= point, "reported before its grid point");
+        assert_eq!(pacer.last_tick_ns(), point);
+        // The grid stays on start + k·period.
+        let mut n = 1;
+        while n < 5 {
+            if pacer.take().unwrap() {
+                n += 1;
+            } else {
+                std::thread::sleep(Duration::from_micros(300));
+            }
+        }
+        let reported = pacer.ticks() + pacer.missed();
+        assert_eq!(pacer.last_tick_ns(), point + (reported - 1) * 10_000_000);
+    }
+
+    #[test]
+    fn a_lead_not_below_the_period_is_refused() {
+        let err = Pacer::with_lead(Duration::from_millis(1), Duration::from_millis(1)).unwrap_err();
+        assert!(err.to_string().contains("not below the period"), "{err}");
     }
 
     #[test]
