@@ -313,6 +313,13 @@ pub struct SchedulingConfig {
     /// Refuse to start when the system refuses an entry (false: warn in one
     /// line and run without it).
     pub required: bool,
+    /// Real time: plant-sim's tick timer fires this long before each tick
+    /// and the tick is spun to its grid point, µs: a tick as late as the spin
+    /// (about 1 µs), not as the kernel's timer wake-up, at the price of a busy
+    /// wait of lead ÷ period of a core. Below the control period; 0 (default):
+    /// no spin. Typical 200 (1 kHz) – 1000 (200 Hz). plant-sim's
+    /// `--pacer-lead-us` overrides it.
+    pub pacer_lead_us: u64,
 }
 
 impl SchedulingConfig {
@@ -509,6 +516,16 @@ impl Config {
         self.natnet.validate()?;
         self.mission.validate()?;
         self.scheduling.validate()?;
+        let period_us = 1e6 / self.experiment.control_rate_hz;
+        if self.scheduling.pacer_lead_us as f64 >= period_us {
+            return Err(ConfigError::Invalid {
+                key: "scheduling.pacer_lead_us".into(),
+                reason: format!(
+                    "must be below the control period, {period_us:.0} µs (got {})",
+                    self.scheduling.pacer_lead_us
+                ),
+            });
+        }
         check_ranges!(self.recording, "recording", {
             pose_rate_hz: 0.0, 100_000.0;
         });
@@ -605,6 +622,19 @@ mod tests {
         }
         let e = Config::from_toml("[launch]\nprefix = \"a/b\"\n", "p.toml").unwrap_err();
         assert!(e.to_string().contains("launch.prefix"), "{e}");
+    }
+
+    #[test]
+    fn the_pacer_lead_stays_below_the_control_period() {
+        let ok = Config::from_toml("[scheduling]\npacer_lead_us = 1000\n", "l.toml").unwrap();
+        assert_eq!(ok.scheduling.pacer_lead_us, 1000);
+        let e = Config::from_toml("[scheduling]\npacer_lead_us = 5000\n", "l.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("scheduling.pacer_lead_us") && e.contains("5000 µs"),
+            "{e}"
+        );
     }
 
     #[test]

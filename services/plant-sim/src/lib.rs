@@ -48,7 +48,8 @@ pub struct Options {
     /// Commands older than this make the vehicle fly its failsafe (real time), s.
     pub command_timeout_s: f64,
     /// Real time: the pacer's timer fires this long before each tick and the
-    /// tick is spun to its grid point (`Pacer::with_lead`), µs; 0: no spin.
+    /// tick is spun to its grid point (`Pacer::with_lead`), µs; 0: the
+    /// config's `scheduling.pacer_lead_us` (itself 0 by default: no spin).
     /// Costs lead ÷ period of a core. Typical 200–1000.
     pub pacer_lead_us: u64,
 }
@@ -84,10 +85,13 @@ pub fn run(kit: &ServiceKit, opts: &Options) -> anyhow::Result<()> {
     // late wake-up never shifts the ticks after it; ticks the process was too
     // busy to run are counted, not silently stretched.
     let pacer = match clock {
-        ClockMode::RealTime => Some(Pacer::with_lead(
-            secs(dt),
-            Duration::from_micros(opts.pacer_lead_us),
-        )?),
+        ClockMode::RealTime => {
+            let lead = match opts.pacer_lead_us {
+                0 => cfg.scheduling.pacer_lead_us,
+                given => given,
+            };
+            Some(Pacer::with_lead(secs(dt), Duration::from_micros(lead))?)
+        }
         ClockMode::Lockstep => None,
     };
     let mut waiter = kit.waiter();

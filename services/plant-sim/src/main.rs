@@ -11,8 +11,8 @@ struct Args {
     #[arg(long, default_value_t = Options::default().command_timeout_s, value_parser = quad_ilc_kit::parse_seconds)]
     command_timeout_s: f64,
     /// Real time: wake this long before each tick and spin to it, µs (a
-    /// busy wait of lead ÷ period of a core; 0: none). For latency and
-    /// jitter measurements on machines whose timer wake-ups come late.
+    /// busy wait of lead ÷ period of a core; 0: `scheduling.pacer_lead_us`
+    /// of the config). For machines whose timer wake-ups come late.
     #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u64).range(0..=1_000_000))]
     pacer_lead_us: u64,
 }
