@@ -40,7 +40,7 @@ impl Monitor for ThrustLog {
 }
 
 /// The largest thrust and body rate the nominal maneuver needs on this vehicle
-/// (drag and thrust gain included, no feedback), per λ of the schedule.
+/// (actual thrust, drag included, no feedback), per λ of the schedule.
 fn print_needs(cfg: &Config) {
     let Ok(m) = Maneuver::design(&cfg.maneuver) else {
         return;

@@ -221,8 +221,9 @@ impl PlantConfig {
 }
 
 impl PlantConfig {
-    /// The thrust command, m/s², with which this vehicle (in still air, at its
-    /// design thrust gain) accelerates by `acc` while flying at `vel`: the
+    /// The actual thrust, m/s², with which this vehicle (in still air)
+    /// accelerates by `acc` while flying at `vel` (the command that gives it
+    /// is this ÷ `thrust_gain`; compare it with `thrust_max_mps2`): the
     /// inverse of the translational part of [`Plant`]'s model, (1) with drag.
     /// Rotor drag acts perpendicular to the thrust direction n (body x–y, yaw
     /// free) and along it, scaled by the propeller speed as in the plant;

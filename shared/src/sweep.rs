@@ -23,6 +23,7 @@ use crate::math::{Complex, Vec3};
 use crate::mocap::MocapSim;
 use crate::msg::{self, Command, Header};
 use crate::observer::Observer;
+use crate::validate::ConfigError;
 use std::f64::consts::PI;
 
 /// How the sweep excites the loop.
@@ -69,6 +70,43 @@ pub fn frequency_response(
     sweep: &SweepConfig,
 ) -> Result<Vec<Estimate>, ExperimentError> {
     cfg.validate()?;
+    let invalid = |key: &str, reason: String| {
+        ExperimentError::Config(ConfigError::Invalid {
+            key: format!("sweep.{key}"),
+            reason,
+        })
+    };
+    if axis > 2 {
+        return Err(invalid("axis", format!("must be 0, 1 or 2 (got {axis})")));
+    }
+    let nyquist = PI * cfg.experiment.control_rate_hz;
+    if let Some(&w) = omegas
+        .iter()
+        .find(|w| !w.is_finite() || **w <= 0.0 || **w >= nyquist)
+    {
+        return Err(invalid(
+            "omega",
+            format!("every frequency must be within (0, {nyquist:.1}) rad/s, the control rate's Nyquist limit (got {w})"),
+        ));
+    }
+    for (key, v) in [
+        ("amplitude_m", sweep.amplitude_m),
+        ("max_acceleration_mps2", sweep.max_acceleration_mps2),
+        ("block_s", sweep.block_s),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(invalid(
+                key,
+                format!("must be positive and finite (got {v})"),
+            ));
+        }
+    }
+    if !(sweep.settle_s.is_finite() && sweep.settle_s >= 0.0) {
+        return Err(invalid(
+            "settle_s",
+            format!("must be finite and not negative (got {})", sweep.settle_s),
+        ));
+    }
     omegas
         .iter()
         .map(|&omega| measure(cfg, axis, omega, sweep))
@@ -193,6 +231,22 @@ mod tests {
                 e.g
             );
         }
+    }
+
+    #[test]
+    fn bad_inputs_are_refused_not_flown() {
+        let cfg = Config::default();
+        let sweep = quick();
+        for omega in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e4] {
+            let e = frequency_response(&cfg, 0, &[omega], &sweep).unwrap_err();
+            assert!(e.to_string().contains("sweep.omega"), "{e}");
+        }
+        assert!(frequency_response(&cfg, 3, &[1.0], &sweep).is_err());
+        let flat = SweepConfig {
+            amplitude_m: 0.0,
+            ..quick()
+        };
+        assert!(frequency_response(&cfg, 0, &[1.0], &flat).is_err());
     }
 
     #[test]

@@ -120,17 +120,23 @@ impl Pacer {
     /// that should not count as missed ticks).
     pub fn restart(&self) -> Result<()> {
         let first = now_ns().saturating_add(self.period_ns);
+        self.arm(first)?;
+        self.next_ns.set(first);
+        Ok(())
+    }
+
+    /// Arms the timer for the grid point `point` (and every period after
+    /// it), `lead` early; an alarm already past fires at once.
+    fn arm(&self, point: u64) -> Result<()> {
         self.timer
             .set(
                 Expiration::IntervalDelayed(
-                    timespec(first - self.lead_ns),
+                    timespec(point - self.lead_ns),
                     timespec(self.period_ns),
                 ),
                 TimerSetTimeFlags::TFD_TIMER_ABSTIME,
             )
-            .map_err(|e| timer_error("cannot arm the timerfd", e))?;
-        self.next_ns.set(first);
-        Ok(())
+            .map_err(|e| timer_error("cannot arm the timerfd", e))
     }
 
     /// The period.
@@ -156,8 +162,11 @@ impl Pacer {
         self.next_ns.get().saturating_sub(self.period_ns)
     }
 
-    /// True if the next grid point has passed (reads the clock only; no
-    /// system call with the vDSO).
+    /// True if the timer has fired for the next grid point: the point, less
+    /// the lead, has passed (reads the clock only; no system call with the
+    /// vDSO). With a lead, [`Pacer::take`] then spins to the point itself,
+    /// so a waiter that finds data pending in that window returns up to the
+    /// lead later.
     pub(crate) fn due(&self) -> bool {
         now_ns() >= self.next_ns.get() - self.lead_ns
     }
@@ -171,20 +180,30 @@ impl Pacer {
                 if expirations == 0 {
                     return Ok(false);
                 }
-                self.ticks.set(self.ticks.get() + 1);
-                self.missed.set(self.missed.get() + expirations - 1);
-                let next = self
+                // The grid point of the last expiry (each fires `lead` early).
+                let latest = self
                     .next_ns
                     .get()
-                    .saturating_add(expirations.saturating_mul(self.period_ns));
+                    .saturating_add((expirations - 1).saturating_mul(self.period_ns));
+                let point = if self.lead_ns > 0 && expirations >= 2 && now_ns() < latest {
+                    // The last expiry is the early alarm of a grid point still
+                    // ahead: report the one before it, which has passed (late,
+                    // not missed), and re-arm so the alarm ahead fires again.
+                    self.arm(latest)?;
+                    latest - self.period_ns
+                } else {
+                    latest
+                };
+                let reported = (point - self.next_ns.get()) / self.period_ns + 1;
+                self.ticks.set(self.ticks.get() + 1);
+                self.missed.set(self.missed.get() + reported - 1);
                 if self.lead_ns > 0 {
                     // The timer fired `lead` early: spin to the grid point.
-                    let point = next - self.period_ns;
                     while now_ns() < point {
                         std::hint::spin_loop();
                     }
                 }
-                self.next_ns.set(next);
+                self.next_ns.set(point + self.period_ns);
                 Ok(true)
             }
             Ok(_) | Err(Errno::EAGAIN) | Err(Errno::EINTR) => Ok(false),
@@ -266,6 +285,34 @@ mod tests {
         }
         let reported = pacer.ticks() + pacer.missed();
         assert_eq!(pacer.last_tick_ns(), point + (reported - 1) * 10_000_000);
+    }
+
+    #[test]
+    fn a_late_tick_with_lead_is_run_late_not_counted_as_missed() {
+        // Late by 5 ms of a 10 ms period with a 6 ms lead: the alarm of the
+        // next grid point has fired too, but that point is still ahead.
+        let pacer = Pacer::with_lead(Duration::from_millis(10), Duration::from_millis(6)).unwrap();
+        let first = pacer.next_ns.get();
+        while now_ns() < first + 5_000_000 {
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        assert!(
+            now_ns() < first + 10_000_000,
+            "slept past the next grid point"
+        );
+        assert!(pacer.take().unwrap());
+        assert_eq!((pacer.ticks(), pacer.missed()), (1, 0));
+        assert_eq!(pacer.last_tick_ns(), first);
+        // The next one comes at its own grid point, re-armed.
+        let mut spins = 0;
+        while !pacer.take().unwrap() {
+            spins += 1;
+            assert!(spins < 1000, "the re-armed alarm never fired");
+            std::thread::sleep(Duration::from_micros(100));
+        }
+        assert!(now_ns() >= first + 10_000_000);
+        assert_eq!((pacer.ticks(), pacer.missed()), (2, 0));
+        assert_eq!(pacer.last_tick_ns(), first + 10_000_000);
     }
 
     #[test]

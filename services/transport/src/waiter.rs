@@ -19,6 +19,10 @@ pub const MAX_ATTACHMENTS: usize = 64;
 /// (signals interrupt the block at once).
 const DIRECT_BLOCK_MAX: Duration = Duration::from_millis(100);
 
+/// How much earlier than [`DIRECT_BLOCK_MAX`] a block may end and still count
+/// as having run to it (the receive timeout's scheduler-tick granularity).
+const STALL_SLACK: Duration = Duration::from_millis(20);
+
 /// Owns the iceoryx2 `WaitSet` that [`Waiter`]s attach to.
 ///
 /// Split from the [`Waiter`] because iceoryx2's attachment guards borrow the
@@ -279,9 +283,11 @@ impl<'r, 'a> Waiter<'r, 'a> {
     }
 
     /// Blocks in a listener (the direct path of a wait for one subscriber)
-    /// that ran to their timeout although a sample was pending: a lost
-    /// notification, recovered at the timeout (at most [`DIRECT_BLOCK_MAX`]
-    /// late). Zero unless iceoryx2's event protocol loses a wake-up.
+    /// that ran to their cap ([`DIRECT_BLOCK_MAX`]) although a sample was
+    /// pending: a lost notification, recovered at the cap. Zero unless
+    /// iceoryx2's event protocol loses a wake-up. (On this path deadlines
+    /// and timeouts are kept to the receive timeout's scheduler tick, 1–10
+    /// ms, where the wait set keeps them to about 1 ms.)
     pub fn stalls(&self) -> u64 {
         self.stalls
     }
@@ -496,10 +502,12 @@ impl<'r, 'a> Waiter<'r, 'a> {
             return Ok(None);
         };
         let bit = 1u64 << i;
-        // A zero receive timeout would block forever: empty instead.
+        // A receive timeout below 1 µs is a zero `SO_RCVTIMEO`, which blocks
+        // forever: empty instead.
         let started = Instant::now();
         let limit = block.min(DIRECT_BLOCK_MAX);
-        let (events, left) = if block.is_zero() {
+        let polled = limit < Duration::from_micros(1);
+        let (events, left) = if polled {
             sub.drain()?
         } else {
             sub.block(limit)?
@@ -513,8 +521,15 @@ impl<'r, 'a> Waiter<'r, 'a> {
             publisher_left: std::mem::take(&mut self.left),
             ..Wake::default()
         };
-        if events == 0 && !block.is_zero() && wake.data & bit != 0 && started.elapsed() >= limit {
-            // Ran to its timeout with a sample there: its notification was lost.
+        // Ran to the cap with a sample there: its notification was lost. (The
+        // socket's timeout counts in scheduler ticks, so it may end a few
+        // milliseconds early; a block cut short by a deadline is not judged.)
+        if events == 0
+            && !polled
+            && limit == DIRECT_BLOCK_MAX
+            && wake.data & bit != 0
+            && started.elapsed() + STALL_SLACK >= limit
+        {
             self.stalls += 1;
         }
         // As after a wait-set pass: what fired, and what holds data, is

@@ -107,6 +107,18 @@ fn data_found_pending_keeps_the_deadline_fresh() {
 /// instead of hanging.
 #[test]
 fn the_waiter_loses_no_wake_up_under_a_flood() {
+    // One attachment: the waiter blocks in the listener itself.
+    flood(false);
+}
+
+#[test]
+fn the_wait_set_loses_no_wake_up_under_a_flood() {
+    // A pacer beside the subscriber: every block is a pass of the wait set,
+    // whose drain-before-block protocol this keeps covered.
+    flood(true);
+}
+
+fn flood(with_pacer: bool) {
     const SAMPLES: u64 = 200_000;
     let opts = TopicOptions::default()
         .with_buffer_size(8)
@@ -131,7 +143,11 @@ fn the_waiter_loses_no_wake_up_under_a_flood() {
     ready.recv_timeout(PATIENCE).unwrap();
     assert!(observer.sub.try_recv().unwrap().is_none());
     go.send(()).unwrap();
+    let pacer = Pacer::new(Duration::from_millis(50)).unwrap();
     let (mut waiter, key) = observer.waiter();
+    if with_pacer {
+        waiter.attach_pacer(&pacer).unwrap();
+    }
     let mut next = 0u64;
     let mut wakes = 0u64;
     while next < SAMPLES {
@@ -155,5 +171,5 @@ fn the_waiter_loses_no_wake_up_under_a_flood() {
     // The waiter blocks in the listener itself (one attachment): a lost
     // notification would be recovered at the block's cap, and is counted.
     assert_eq!(waiter.stalls(), 0, "blocks that missed a pending sample");
-    eprintln!("{SAMPLES} samples in {wakes} wake-ups");
+    eprintln!("{SAMPLES} samples in {wakes} wake-ups (pacer: {with_pacer})");
 }
