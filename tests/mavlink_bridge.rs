@@ -25,6 +25,15 @@ const SQRT_HALF: f64 = std::f64::consts::FRAC_1_SQRT_2;
 /// (lighter) real-time tests of this file.
 static WHOLE_PIPELINE: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
+/// The tests of this file fly real-time processes and Python peers; run
+/// side by side on 2 cores they starve each other's readers (a link sample
+/// published and gone before a starved test read it), so they take turns.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn one_pipeline_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     WHOLE_PIPELINE.lock().unwrap_or_else(|e| e.into_inner())
 }
@@ -248,6 +257,7 @@ fn close(a: f64, b: f64, tol: f64) -> bool {
 
 #[test]
 fn hover_pattern_streams_converted_setpoints_heartbeats_and_lands() {
+    let _one = one_at_a_time();
     let mut flight = Flight::new(
         "mavhover",
         &["--foreign", "--duration", "40", "--exit-after-land", "1.0"],
@@ -342,7 +352,11 @@ fn hover_pattern_streams_converted_setpoints_heartbeats_and_lands() {
         last.ignored_messages > 0 && last.heartbeats >= 3,
         "{last:?}"
     );
-    assert!(links.iter().any(|l| l.state == VehicleLink::STATE_FAILSAFE));
+    assert!(
+        links.iter().any(|l| l.state == VehicleLink::STATE_FAILSAFE),
+        "no FAILSAFE link sample; states seen: {:?}",
+        links.iter().map(|l| l.state).collect::<Vec<_>>()
+    );
     // The land command's COMMAND_ACK (176, MAV_RESULT_ACCEPTED) reached the bridge.
     assert!(links
         .iter()
@@ -377,6 +391,7 @@ fn hover_pattern_streams_converted_setpoints_heartbeats_and_lands() {
 
 #[test]
 fn rates_pattern_converts_body_rates_to_frd_and_thrust_through_the_calibration() {
+    let _one = one_at_a_time();
     let mut flight = Flight::new(
         "mavrates",
         &["--duration", "30", "--exit-after-land", "0.3"],
@@ -406,6 +421,7 @@ fn rates_pattern_converts_body_rates_to_frd_and_thrust_through_the_calibration()
 
 #[test]
 fn arming_and_offboard_only_on_request_and_after_the_warm_up() {
+    let _one = one_at_a_time();
     // The peer enforces PX4's rules: OFFBOARD only after more than 1 s of
     // setpoints at more than 2 Hz, arming only on command.
     let mut flight = Flight::new(
@@ -568,6 +584,7 @@ impl MissionFlight {
 
 #[test]
 fn a_mission_against_px4_rules_waits_for_armed_offboard_and_an_abort_lands() {
+    let _one = one_at_a_time();
     let _turn = one_pipeline_at_a_time();
     let mut m = MissionFlight::start("px4mission");
     // Preflight: the set point holds the vehicle on the ground; the bridge
@@ -617,6 +634,7 @@ fn a_mission_against_px4_rules_waits_for_armed_offboard_and_an_abort_lands() {
 
 #[test]
 fn killing_the_controller_in_flight_ends_in_the_vehicle_failsafe_landing() {
+    let _one = one_at_a_time();
     let _turn = one_pipeline_at_a_time();
     let mut m = MissionFlight::start("px4kill");
     m.lines.wait_for("operator keys", Duration::from_secs(60));
@@ -652,6 +670,7 @@ fn killing_the_controller_in_flight_ends_in_the_vehicle_failsafe_landing() {
 
 #[test]
 fn a_lost_vehicle_heartbeat_stops_the_bridge_with_status_3() {
+    let _one = one_at_a_time();
     let mut flight = Flight::new(
         "mavlost",
         &["--duration", "12", "--stop-heartbeat-after", "2.5"],
@@ -677,6 +696,7 @@ fn a_lost_vehicle_heartbeat_stops_the_bridge_with_status_3() {
 
 #[test]
 fn the_bridge_refuses_lockstep_and_bad_config_with_status_2() {
+    let _one = one_at_a_time();
     let (prefix, dir, cfg) =
         support::unique_with_config("mavcfg", "[launch]\nvehicle = \"mavlink-bridge\"\n");
     let out = support::run_with_config(
@@ -703,6 +723,7 @@ fn the_bridge_refuses_lockstep_and_bad_config_with_status_2() {
 
 #[test]
 fn the_hardware_launch_file_declares_the_hardware_composition() {
+    let _one = one_at_a_time();
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch/px4-optitrack.toml");
     let text = std::fs::read_to_string(&path).unwrap();
     let cfg = quad_ilc_core::config::Config::from_toml(&text, "px4-optitrack.toml").unwrap();
@@ -745,6 +766,7 @@ fn the_hardware_launch_file_declares_the_hardware_composition() {
 /// composition — `launch/px4-optitrack.toml` — is exercised as it is.
 #[test]
 fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
+    let _one = one_at_a_time();
     fly_with_the_bridge_and_stop(Signal::SIGINT);
 }
 
@@ -752,6 +774,7 @@ fn launch_with_the_bridge_streams_forwards_mocap_and_stops_cleanly_on_ctrl_c() {
 /// (PDEATHSIG), commands the safe mode after its last setpoint and exits.
 #[test]
 fn killing_the_launcher_mid_flight_ends_in_the_bridge_commanding_the_safe_mode() {
+    let _one = one_at_a_time();
     fly_with_the_bridge_and_stop(Signal::SIGKILL);
 }
 

@@ -374,7 +374,7 @@ fn run(cfg: &Config, common: &CommonArgs, args: &Args) -> anyhow::Result<()> {
             return Err(LinkLost.into());
         }
         if pattern_done && (bridge.failsafe_settled() || phase == Phase::Idle) {
-            final_status(&link_pub, &mut bridge, t)?;
+            pattern_final_status(&link_pub, &mut bridge, t)?;
             tracing::info!(
                 setpoints = bridge.setpoints_sent,
                 "test pattern finished and the safe mode was commanded"
@@ -397,6 +397,21 @@ fn flush(bridge: &mut Bridge, link: &mut Link) {
 fn final_status(out: &Publisher<VehicleLink>, bridge: &mut Bridge, t: f64) -> anyhow::Result<()> {
     publish_status(out, bridge.link_status(t))?;
     std::thread::sleep(Duration::from_millis(300));
+    Ok(())
+}
+
+/// The end of a test pattern (nobody waits on the bridge to stop): the last
+/// status, repeated every 100 ms for a second, so that a reader the machine
+/// schedules late still finds it before the segment goes.
+fn pattern_final_status(
+    out: &Publisher<VehicleLink>,
+    bridge: &mut Bridge,
+    t: f64,
+) -> anyhow::Result<()> {
+    for _ in 0..10 {
+        publish_status(out, bridge.link_status(t))?;
+        std::thread::sleep(Duration::from_millis(100));
+    }
     Ok(())
 }
 
