@@ -107,6 +107,7 @@ fn run_fields(v: &Value) {
 
 #[test]
 fn a_short_bench_of_both_strategies_writes_every_figure() {
+    let _machine = support::real_time();
     let (prefix, dir) = support::unique("bench");
     let out = dir.join("out");
     let mut bench = Guard::spawn(
@@ -174,6 +175,7 @@ fn a_short_bench_of_both_strategies_writes_every_figure() {
 /// is not checked.
 #[test]
 fn a_1khz_real_time_run_loses_no_sample() {
+    let _machine = support::real_time();
     let (prefix, dir) = support::unique("bench-1k");
     let out = dir.join("out");
     let mut bench = Guard::spawn(

@@ -85,6 +85,7 @@ fn wait_sample<T>(
 
 #[test]
 fn vehicle_flies_its_failsafe_when_the_controller_is_killed() {
+    let _machine = support::real_time();
     let mut run = Run::new("failsafe");
     // Consumers first, as the launcher does; the vehicle once this test listens.
     for name in ["learner", "controller", "observer", "mocap-feed"] {
@@ -158,6 +159,7 @@ fn vehicle_flies_its_failsafe_when_the_controller_is_killed() {
 
 #[test]
 fn a_restarted_learner_resumes_from_the_correction_in_force() {
+    let _machine = support::real_time();
     use quad_ilc_core::msg::{Event, LearnerStatus};
     let mut run = Run::new("restart");
     let transport = Transport::new("test", &run.prefix).unwrap();

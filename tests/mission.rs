@@ -52,6 +52,7 @@ fn column(names: &[String], rows: &[Vec<f64>], name: &str) -> Vec<f64> {
 
 #[test]
 fn lockstep_mission_flies_from_the_ground_back_to_the_ground_without_a_step() {
+    let _machine = support::lockstep();
     // A short ramp: a change of λ and corrections switching at every update.
     let (prefix, dir, cfg) = support::unique_with_config(
         "mission",
@@ -159,6 +160,7 @@ fn ctl(request: &str, prefix: &str) {
 
 #[test]
 fn real_time_mission_starts_on_command_and_an_abort_ends_in_a_landing() {
+    let _machine = support::real_time();
     let (prefix, dir, cfg) = support::unique_with_config(
         "abort",
         "[experiment]\nlambda = 0.7\niterations = 10\n[launch]\nclock = \"real-time\"\n[mission]\nrequire_operator_start = true\n",

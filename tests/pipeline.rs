@@ -2,7 +2,7 @@
 //! pipeline over iceoryx2, and the launch script).
 //!
 //! Each test uses its own iceoryx2 prefix and folder, bounds its time and kills
-//! whatever it started.
+//! whatever it started. The real-time test has the machine to itself.
 
 use quad_ilc_test_support as support;
 use std::process::Command;
@@ -18,6 +18,7 @@ fn simulate(config: &std::path::Path, out: &std::path::Path) -> Vec<u8> {
 
 #[test]
 fn lockstep_launch_reproduces_simulate_bit_for_bit() {
+    let _machine = support::lockstep();
     let (prefix, dir) = support::unique("bits");
     let cfg = support::write_config(&dir, "short.toml", SHORT_FIXED);
     let reference = simulate(&cfg, &dir.join("sim"));
@@ -41,6 +42,7 @@ fn lockstep_launch_reproduces_simulate_bit_for_bit() {
 
 #[test]
 fn two_launches_at_once_do_not_interfere() {
+    let _machine = support::lockstep();
     let (prefix_a, dir) = support::unique("twoa");
     let (prefix_b, _) = support::unique("twob");
     let cfg = support::write_config(&dir, "short.toml", "[experiment]\niterations = 1\n");
@@ -64,6 +66,7 @@ fn two_launches_at_once_do_not_interfere() {
 
 #[test]
 fn real_time_run_shows_the_error_falling() {
+    let _machine = support::real_time();
     let (prefix, dir, cfg) = support::unique_with_config(
         "rt",
         "[experiment]\nlambda = 0.7\niterations = 2\n[launch]\nclock = \"real-time\"\n",
@@ -97,6 +100,7 @@ fn real_time_run_shows_the_error_falling() {
 
 #[test]
 fn ctrl_c_stops_every_process_and_leaves_nothing_behind() {
+    let _machine = support::lockstep();
     let (prefix, dir) = support::unique("int");
     let cfg = support::write_config(&dir, "long.toml", "[experiment]\niterations = 10000\n");
     let mut g = Guard::spawn(&mut launch_cmd(&cfg, &dir.join("out"), &prefix));
@@ -114,6 +118,7 @@ fn ctrl_c_stops_every_process_and_leaves_nothing_behind() {
 
 #[test]
 fn kill_9_of_each_process_is_reported_by_name_and_cleaned_up() {
+    let _machine = support::lockstep();
     let (prefix, dir) = support::unique("kill");
     let cfg = support::write_config(&dir, "long.toml", "[experiment]\niterations = 10000\n");
     for victim in support::SERVICES {

@@ -4,22 +4,17 @@
 //!
 //! Each test uses its own prefix and folder, bounds its time and kills what it
 //! started (the launcher's group; the services follow it by PDEATHSIG). The
-//! real-time tests take the machine's cores for themselves: they run one at a
-//! time.
+//! real-time tests take the machine's cores for themselves
+//! ([`support::real_time`]); the lockstep tests share it among themselves
+//! ([`support::lockstep`]), never beside a real-time one.
 
 use quad_ilc_test_support as support;
 use std::path::Path;
 use std::process::Command;
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use support::{assert_clean, launch_cmd, Guard, Signal};
 
-/// One real-time run at a time (2 cores: two would starve each other).
-static REAL_TIME: Mutex<()> = Mutex::new(());
-
-fn real_time() -> std::sync::MutexGuard<'static, ()> {
-    REAL_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
+use support::{lockstep, real_time};
 
 const LONG_RT: &str =
     "[experiment]\nlambda = 0.7\niterations = 10000\n[launch]\nclock = \"real-time\"\n";
@@ -157,6 +152,7 @@ fn a_stalled_learner_or_recorder_never_stops_the_real_time_loop() {
 /// Item 6: SIGHUP to every process of the run at once (a closed terminal).
 #[test]
 fn a_hang_up_of_the_whole_run_finishes_the_recording_and_exits_129() {
+    let _machine = lockstep();
     let (prefix, dir) = support::unique("hup");
     let cfg = support::write_config(&dir, "long.toml", "[experiment]\niterations = 10000\n");
     let out = dir.join("out");
@@ -186,6 +182,7 @@ fn a_hang_up_of_the_whole_run_finishes_the_recording_and_exits_129() {
 /// Item 8 (and 7's "simulate and launch agree on every time limit").
 #[test]
 fn the_time_limit_ends_the_run_cleanly_the_same_in_simulate_and_launch() {
+    let machine = lockstep();
     let (prefix, dir, cfg) = support::unique_with_config(
         "limit",
         "[experiment]\niterations = 10000\n[launch]\nmax_duration_s = 40.0\n",
@@ -208,6 +205,7 @@ fn the_time_limit_ends_the_run_cleanly_the_same_in_simulate_and_launch() {
     assert_eq!(phases.last(), Some(&"landed"), "{phases:?}");
     assert!(phases.contains(&"exit"), "left the maneuver: {phases:?}");
     assert_clean(&prefix);
+    drop(machine);
     // Real time: the same clean end.
     let _rt = real_time();
     let (prefix, dir, cfg) = support::unique_with_config(
@@ -227,6 +225,7 @@ fn the_time_limit_ends_the_run_cleanly_the_same_in_simulate_and_launch() {
 /// Item 10: an output folder that holds a run.
 #[test]
 fn a_folder_holding_a_run_is_refused_unless_forced_and_never_mixed() {
+    let _machine = lockstep();
     let (prefix, dir, cfg) =
         support::unique_with_config("reuse", "[experiment]\nlambda = 0.7\niterations = 1\n");
     let out = dir.join("out");
@@ -272,6 +271,7 @@ fn a_folder_holding_a_run_is_refused_unless_forced_and_never_mixed() {
 /// namespace of the test's own: `unshare -rm`).
 #[test]
 fn a_full_disk_keeps_every_iteration_and_a_readable_recording() {
+    let _machine = lockstep();
     let (prefix, dir) = support::unique("full");
     let cfg = support::write_config(
         &dir,
@@ -329,6 +329,7 @@ fn a_full_disk_keeps_every_iteration_and_a_readable_recording() {
 /// Item 6 for `simulate`: a signal ends the in-process run with its results.
 #[test]
 fn a_signal_to_simulate_ends_it_with_its_results_and_128_plus_n() {
+    let _machine = lockstep();
     let (_, dir) = support::unique("simsig");
     let cfg = support::write_config(&dir, "long.toml", "[experiment]\niterations = 10000\n");
     for (signal, code) in [(Signal::SIGHUP, 129), (Signal::SIGTERM, 143)] {

@@ -8,6 +8,7 @@
 mod files;
 mod guard;
 mod lines;
+mod machine;
 mod procs;
 
 pub use files::{
@@ -16,6 +17,7 @@ pub use files::{
 };
 pub use guard::Guard;
 pub use lines::Lines;
+pub use machine::{lockstep, real_time};
 pub use nix::sys::signal::Signal;
 pub use procs::{
     alive, children_of_run, group_members, pid_named, pids_with, poll_until, signal,

@@ -187,7 +187,16 @@ pub fn run(kit: &ServiceKit, opts: &Options) -> anyhow::Result<()> {
                         missed_reported = p.missed();
                     }
                 }
-                if last_command.is_some_and(|t| t.elapsed() > secs(opts.command_timeout_s)) {
+                // After a stall of this process itself (ticks missed) the
+                // commands sent meanwhile are not yet read: staleness is
+                // judged on the next tick that ran on time, not blamed on the
+                // controller for a pause the whole machine took (a stall of
+                // over three timeouts is judged at once all the same).
+                let on_time = steps == 1;
+                let timeout = secs(opts.command_timeout_s);
+                if last_command.is_some_and(|t| {
+                    t.elapsed() > timeout && (on_time || t.elapsed() > 3 * timeout)
+                }) {
                     if !in_failsafe {
                         tracing::warn!(
                             tick,
