@@ -16,6 +16,7 @@
 use crate::math::{Quat, Vec3, GRAVITY};
 use crate::msg::{self, Command, Header, VehicleState};
 use crate::rng::Rng;
+use crate::rotors::{RotorConfig, MOTORS};
 use crate::validate::{check_ranges, ConfigError};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -294,6 +295,9 @@ struct RigidState {
     /// Normalised propeller speed n/n_max (propeller model only).
     rotor: f64,
     rates: Vec3,
+    /// Normalised speed of each motor, Betaflight's order (motor-level
+    /// vehicle only; zeros otherwise).
+    motors: [f64; MOTORS],
 }
 
 impl RigidState {
@@ -305,6 +309,7 @@ impl RigidState {
             thrust: self.thrust + d.thrust * h,
             rotor: self.rotor + d.rotor * h,
             rates: self.rates + d.rates * h,
+            motors: std::array::from_fn(|i| self.motors[i] + d.motors[i] * h),
         }
     }
 }
@@ -320,6 +325,8 @@ struct HeldCommand {
     setpoint_velocity: Vec3,
     /// Time at which `setpoint` was valid.
     setpoint_time: f64,
+    /// Motor commands in 0–1 (motor-level vehicle only).
+    motors: [f64; MOTORS],
 }
 
 /// Height of the floor of the flight arena in the world (motion-capture) frame, m.
@@ -337,6 +344,9 @@ pub struct Plant {
     pending: VecDeque<HeldCommand>,
     active: HeldCommand,
     seq: u64,
+    /// The airframe when four motor commands drive the vehicle
+    /// ([`Plant::with_motors`]); `None`: collective thrust and body rates.
+    rotors: Option<RotorConfig>,
 }
 
 impl Plant {
@@ -352,6 +362,7 @@ impl Plant {
             setpoint: position,
             setpoint_velocity: velocity,
             setpoint_time: 0.0,
+            motors: [0.0; MOTORS],
         };
         Self {
             rng: Rng::new(cfg.seed, 1),
@@ -364,13 +375,64 @@ impl Plant {
                 thrust: hover,
                 rotor,
                 rates: Vec3::zeros(),
+                motors: [0.0; MOTORS],
             },
             wind: Vec3::zeros(),
             time: 0.0,
             pending: VecDeque::new(),
             active,
             seq: 0,
+            rotors: None,
         }
+    }
+
+    /// The motor-level vehicle ([`crate::rotors`]) standing on the floor at
+    /// `position`, motors stopped: four motor commands
+    /// ([`Plant::apply_motors`]) drive it, with `cfg`'s thrust limit,
+    /// propeller lag and slew, drag, gusts and floor; its rate limits, rate
+    /// lag and command latency do not apply (the firmware in the loop has its
+    /// own rate loop, and its link's latency is real). Needs the propeller
+    /// model (`rotor_slew_per_s > 0`, the `paper` profile's).
+    pub fn with_motors(cfg: PlantConfig, rotors: RotorConfig, position: Vec3) -> Self {
+        let axes = [AxisDynamics {
+            tau: 1.0,
+            zeta: 1.0,
+        }; 3];
+        let mut plant = Self::landed(cfg, axes, position);
+        plant.state.thrust = 0.0;
+        plant.state.rotor = 0.0;
+        plant.active.thrust = 0.0;
+        plant.rotors = Some(rotors);
+        plant
+    }
+
+    /// Takes the motor commands (0–1, Betaflight's motor order 1–4) of the
+    /// firmware; they act from the next integration step.
+    pub fn apply_motors(&mut self, outputs: [f64; MOTORS]) {
+        self.active.motors = outputs.map(|u| {
+            if u.is_finite() {
+                u.clamp(0.0, 1.0)
+            } else {
+                0.0
+            }
+        });
+    }
+
+    /// The true body rates, rad/s (body FLU), and the specific force the
+    /// vehicle's accelerometer measures, m/s² (body FLU: +g along z when it
+    /// hovers or stands level).
+    pub fn imu(&self) -> (Vec3, Vec3) {
+        let s = &self.state;
+        let d = self.derivative(s);
+        let r = *self.attitude().to_rotation_matrix().matrix();
+        let specific = r.transpose() * (d.v + Vec3::z() * GRAVITY);
+        let specific = if self.on_ground() {
+            // The floor carries the weight.
+            r.transpose() * (Vec3::z() * GRAVITY)
+        } else {
+            specific
+        };
+        (s.rates, specific)
     }
 
     /// A vehicle standing on the floor at `position` (its `z` is taken as the
@@ -449,6 +511,7 @@ impl Plant {
             setpoint: msg::vec3(cmd.setpoint_position),
             setpoint_velocity: msg::vec3(cmd.setpoint_velocity),
             setpoint_time: self.time,
+            motors: self.active.motors,
         };
         self.pending.push_back(held);
     }
@@ -512,6 +575,15 @@ impl Plant {
                     next.thrust = self.cfg.thrust_max_mps2 * next.rotor * next.rotor;
                 }
                 next.rates += (k1.rates + 2.0 * k2.rates + 2.0 * k3.rates + k4.rates) * (h / 6.0);
+                if self.rotors.is_some() {
+                    for i in 0..MOTORS {
+                        next.motors[i] +=
+                            (k1.motors[i] + 2.0 * k2.motors[i] + 2.0 * k3.motors[i] + k4.motors[i])
+                                * (h / 6.0);
+                        next.motors[i] = next.motors[i].clamp(0.0, 1.0);
+                    }
+                    next.thrust = self.motor_thrusts(&next).iter().sum();
+                }
                 next.q /= next.q.norm();
                 self.state = next;
                 self.settle_unlagged();
@@ -544,8 +616,16 @@ impl Plant {
         s.rates = Vec3::zeros();
     }
 
+    /// Mass-normalised thrust of each motor in state `s`, m/s².
+    fn motor_thrusts(&self, s: &RigidState) -> [f64; MOTORS] {
+        s.motors.map(|n| 0.25 * self.cfg.thrust_max_mps2 * n * n)
+    }
+
     /// Without a lag the actual input is the command itself.
     fn settle_unlagged(&mut self) {
+        if self.rotors.is_some() {
+            return;
+        }
         if self.cfg.thrust_lag_s == 0.0 && self.cfg.rotor_slew_per_s == 0.0 {
             self.state.thrust = self.active.thrust;
         }
@@ -556,6 +636,9 @@ impl Plant {
 
     /// Actual thrust and rates in state `s`: the lag states, or the command when unlagged.
     fn actual_inputs(&self, s: &RigidState) -> (f64, Vec3) {
+        if self.rotors.is_some() {
+            return (self.motor_thrusts(s).iter().sum(), s.rates);
+        }
         let thrust = if self.cfg.rotor_slew_per_s > 0.0 {
             self.cfg.thrust_max_mps2 * s.rotor * s.rotor
         } else if self.cfg.thrust_lag_s > 0.0 {
@@ -643,6 +726,7 @@ impl Plant {
             },
             rotor: self.rotor_derivative(s),
             rates: rates_dot,
+            motors: self.motors_derivative(s),
         }
     }
 
@@ -655,6 +739,10 @@ impl Plant {
     /// motor instead lost attitude control at full thrust in our runs — errors
     /// of hundreds of metres — which the paper's vehicle did not report).
     fn rate_response(&self, s: &RigidState, thrust: f64) -> (Vec3, f64) {
+        if let Some(rotors) = &self.rotors {
+            let torque = rotors.torque(&self.motor_thrusts(s));
+            return (rotors.angular_acceleration(&s.rates, &torque), thrust);
+        }
         if self.cfg.rate_lag_s == 0.0 {
             return (Vec3::zeros(), thrust);
         }
@@ -686,11 +774,22 @@ impl Plant {
         (d, collective)
     }
 
+    /// ṅ of each motor of the motor-level vehicle: the propeller model of
+    /// [`Plant::rotor_derivative`] per motor, towards its command.
+    fn motors_derivative(&self, s: &RigidState) -> [f64; MOTORS] {
+        if self.rotors.is_none() {
+            return [0.0; MOTORS];
+        }
+        let slew = self.cfg.rotor_slew_per_s;
+        let tau = self.cfg.thrust_lag_s.max(1e-3);
+        std::array::from_fn(|i| ((self.active.motors[i] - s.motors[i]) / tau).clamp(-slew, slew))
+    }
+
     /// ṅ of the propeller model: a first-order approach to the speed whose thrust
     /// is the command, rate-limited (motor current limit, aerodynamic braking).
     fn rotor_derivative(&self, s: &RigidState) -> f64 {
         let slew = self.cfg.rotor_slew_per_s;
-        if slew == 0.0 {
+        if slew == 0.0 || self.rotors.is_some() {
             return 0.0;
         }
         let target = (self.active.thrust / self.cfg.thrust_max_mps2).sqrt();

@@ -41,5 +41,6 @@ pub mod mocap;
 pub mod msg;
 pub mod observer;
 pub mod rng;
+pub mod rotors;
 pub mod sweep;
 pub mod validate;

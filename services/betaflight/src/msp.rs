@@ -1,0 +1,233 @@
+//! A minimal MSP (MultiWii Serial Protocol) v1 client: `$M<` requests and
+//! `$M>` / `$M!` replies, over any byte stream (SITL's TCP port, a flight
+//! controller's USB serial port).
+
+use std::io::{Read, Write};
+use std::time::{Duration, Instant};
+
+/// `MSP_MODE_RANGES`: the mode activation ranges.
+pub const MODE_RANGES: u8 = 34;
+/// `MSP_SET_MODE_RANGE`: one mode activation range.
+pub const SET_MODE_RANGE: u8 = 35;
+/// `MSP_FAILSAFE_CONFIG`.
+pub const FAILSAFE_CONFIG: u8 = 75;
+/// `MSP_SET_FAILSAFE_CONFIG`.
+pub const SET_FAILSAFE_CONFIG: u8 = 76;
+/// `MSP_RAW_IMU`: accelerometer, gyro (2000/2¹⁵ °/s per unit) and magnetometer.
+pub const RAW_IMU: u8 = 102;
+/// `MSP_ATTITUDE`: roll, pitch (0.1°) and heading (°).
+pub const ATTITUDE: u8 = 108;
+/// `MSP_RC_TUNING`: the rate profile.
+pub const RC_TUNING: u8 = 111;
+/// `MSP_BOXIDS`: the permanent ids of the boxes, in the order of the mode flags.
+pub const BOXIDS: u8 = 119;
+/// `MSP_STATUS_EX`: mode flags and arming-disable flags.
+pub const STATUS_EX: u8 = 150;
+/// `MSP_SET_RAW_RC`: RC channels from MSP (an MSP receiver).
+pub const SET_RAW_RC: u8 = 200;
+
+/// Errors of the MSP link.
+#[derive(Debug, thiserror::Error)]
+pub enum MspError {
+    /// The stream failed.
+    #[error("MSP link: {0}")]
+    Io(#[from] std::io::Error),
+    /// No reply in time.
+    #[error("MSP: no reply to command {0} within {1:?}")]
+    Timeout(u8, Duration),
+    /// The firmware refused the command (`$M!`).
+    #[error("MSP: the flight controller refused command {0}")]
+    Refused(u8),
+    /// A reply too short for what it should hold.
+    #[error("MSP: reply to command {0} has {1} bytes, expected at least {2}")]
+    Short(u8, usize, usize),
+}
+
+/// One MSP v1 frame's bytes: `$M<`, size, command, payload, XOR checksum.
+pub fn frame(cmd: u8, payload: &[u8]) -> Vec<u8> {
+    let size = u8::try_from(payload.len()).expect("MSP v1 payloads hold at most 255 bytes");
+    let mut out = Vec::with_capacity(payload.len() + 6);
+    out.extend_from_slice(b"$M<");
+    out.push(size);
+    out.push(cmd);
+    out.extend_from_slice(payload);
+    let ck = out[3..].iter().fold(0u8, |a, b| a ^ b);
+    out.push(ck);
+    out
+}
+
+/// A reply parsed out of the front of `buf`: (direction byte, command,
+/// payload, bytes used); `None` while incomplete. Garbage before a frame and
+/// frames with a bad checksum are skipped.
+pub fn parse(buf: &[u8]) -> Option<(u8, u8, Vec<u8>, usize)> {
+    let mut start = 0;
+    loop {
+        let at = buf[start..].windows(2).position(|w| w == b"$M")? + start;
+        if buf.len() < at + 5 {
+            return None;
+        }
+        let (dir, size, cmd) = (buf[at + 2], buf[at + 3] as usize, buf[at + 4]);
+        let end = at + 5 + size;
+        if buf.len() < end + 1 {
+            return None;
+        }
+        let ck = buf[at + 3..end].iter().fold(0u8, |a, b| a ^ b);
+        if ck == buf[end] && matches!(dir, b'>' | b'!') {
+            return Some((dir, cmd, buf[at + 5..end].to_vec(), end + 1));
+        }
+        start = at + 1;
+    }
+}
+
+/// The client over a stream whose reads time out (so waits are bounded).
+#[derive(Debug)]
+pub struct Msp<S> {
+    stream: S,
+    buf: Vec<u8>,
+    timeout: Duration,
+}
+
+impl<S: Read + Write> Msp<S> {
+    /// A client on `stream`, waiting at most `timeout` for each reply. The
+    /// stream's own read timeout must be shorter (it bounds each read).
+    pub fn new(stream: S, timeout: Duration) -> Self {
+        Self {
+            stream,
+            buf: Vec::new(),
+            timeout,
+        }
+    }
+
+    /// Sends a command without waiting for its reply (replies of such
+    /// commands are skipped by later requests).
+    pub fn send(&mut self, cmd: u8, payload: &[u8]) -> Result<(), MspError> {
+        self.stream.write_all(&frame(cmd, payload))?;
+        Ok(())
+    }
+
+    /// Sends a command and returns its reply's payload.
+    pub fn request(&mut self, cmd: u8, payload: &[u8]) -> Result<Vec<u8>, MspError> {
+        self.send(cmd, payload)?;
+        let deadline = Instant::now() + self.timeout;
+        loop {
+            while let Some((dir, got, body, used)) = parse(&self.buf) {
+                self.buf.drain(..used);
+                if got == cmd {
+                    return match dir {
+                        b'!' => Err(MspError::Refused(cmd)),
+                        _ => Ok(body),
+                    };
+                }
+            }
+            if Instant::now() >= deadline {
+                return Err(MspError::Timeout(cmd, self.timeout));
+            }
+            let mut chunk = [0u8; 512];
+            match self.stream.read(&mut chunk) {
+                Ok(0) => {
+                    return Err(MspError::Io(std::io::Error::new(
+                        std::io::ErrorKind::UnexpectedEof,
+                        "the flight controller closed the link",
+                    )))
+                }
+                Ok(n) => self.buf.extend_from_slice(&chunk[..n]),
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) => {}
+                Err(e) => return Err(e.into()),
+            }
+        }
+    }
+}
+
+/// Little-endian readers of reply payloads.
+pub fn u16_at(b: &[u8], at: usize) -> u16 {
+    u16::from_le_bytes([b[at], b[at + 1]])
+}
+
+/// Little-endian `i16` at `at`.
+pub fn i16_at(b: &[u8], at: usize) -> i16 {
+    i16::from_le_bytes([b[at], b[at + 1]])
+}
+
+/// Little-endian `u32` at `at`.
+pub fn u32_at(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
+}
+
+/// What `MSP_STATUS_EX` says: the active boxes (bit i: the i-th box of
+/// `MSP_BOXIDS`) and why arming is refused (`armingDisableFlags`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Status {
+    /// Active-box bits (the first 32 boxes).
+    pub modes: u32,
+    /// `ARMING_DISABLED_*` bits.
+    pub arming_disabled: u32,
+}
+
+impl Status {
+    /// Parses an `MSP_STATUS_EX` payload.
+    pub fn parse(b: &[u8]) -> Result<Self, MspError> {
+        // cycle time u16, i2c errors u16, sensors u16, modes u32, PID profile
+        // u8, CPU load u16, profile count u8, rate profile u8, then n extra
+        // mode bytes, the arming-disable flag count u8 and the flags u32.
+        if b.len() < 16 {
+            return Err(MspError::Short(STATUS_EX, b.len(), 16));
+        }
+        let extra = b[15] as usize;
+        let at = 16 + extra + 1;
+        if b.len() < at + 4 {
+            return Err(MspError::Short(STATUS_EX, b.len(), at + 4));
+        }
+        Ok(Self {
+            modes: u32_at(b, 6),
+            arming_disabled: u32_at(b, at),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_carry_an_xor_checksum_and_replies_are_found_after_garbage() {
+        assert_eq!(frame(150, &[]), b"$M<\x00\x96\x96".to_vec());
+        let mut reply = vec![0x00, b'x'];
+        reply.extend_from_slice(b"$M>\x02\x6c\x01\x02");
+        reply.push(0x02 ^ 0x6c ^ 0x01 ^ 0x02);
+        reply.extend_from_slice(b"$M");
+        let (dir, cmd, body, used) = parse(&reply).unwrap();
+        assert_eq!((dir, cmd, body), (b'>', 108, vec![1, 2]));
+        assert_eq!(used, 10);
+        assert_eq!(parse(&reply[used..]), None);
+        // A bad checksum is skipped, not returned.
+        let mut bad = reply[2..10].to_vec();
+        bad[7] ^= 0xff;
+        assert_eq!(parse(&bad), None);
+    }
+
+    #[test]
+    fn status_ex_as_betaflight_4_6_sends_it() {
+        // Captured from the SITL: armed (box 0), no arming-disable flags; and
+        // before its calibration ended (bits 9 and 12).
+        let armed = [
+            0x7c, 0, 0, 0, 0x23, 0, 1, 0, 0, 0, 0, 0, 0, 4, 0, 0, 0x1d, 0, 0, 0, 0, 0, 0, 0, 4,
+        ];
+        let s = Status::parse(&armed).unwrap();
+        assert_eq!(
+            s,
+            Status {
+                modes: 1,
+                arming_disabled: 0
+            }
+        );
+        let mut early = armed;
+        early[6] = 0;
+        early[17..21].copy_from_slice(&0x1200u32.to_le_bytes());
+        assert_eq!(Status::parse(&early).unwrap().arming_disabled, 0x1200);
+        assert!(Status::parse(&armed[..10]).is_err());
+    }
+}
