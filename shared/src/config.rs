@@ -6,12 +6,13 @@
 
 use crate::control::ControllerConfig;
 use crate::dynamics::{PlantConfig, PlantModel};
-use crate::hardware::{MavlinkConfig, NatNetConfig};
+use crate::hardware::{BetaflightConfig, MavlinkConfig, NatNetConfig};
 use crate::learning::{LearningConfig, Level, SafetyConfig, Schedule};
 use crate::maneuver::{Maneuver, ManeuverParams};
 use crate::mission::MissionConfig;
 use crate::mocap::MocapConfig;
 use crate::observer::ObserverConfig;
+use crate::rotors::RotorConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::validate::check_ranges;
@@ -282,9 +283,11 @@ impl RecordingConfig {
 }
 
 /// The processes a `[scheduling]` entry may name.
-pub const SCHEDULED_PROCESSES: [&str; 7] = [
+pub const SCHEDULED_PROCESSES: [&str; 9] = [
     "plant-sim",
     "mavlink-bridge",
+    "betaflight-bridge",
+    "betaflight-sim",
     "mocap-feed",
     "observer",
     "controller",
@@ -388,6 +391,10 @@ pub struct Config {
     pub safety: SafetyConfig,
     /// The PX4 offboard bridge (`launch.vehicle = "mavlink-bridge"`).
     pub mavlink: MavlinkConfig,
+    /// A Betaflight flight controller or its SITL (`launch.vehicle = "betaflight-bridge"`).
+    pub betaflight: BetaflightConfig,
+    /// The airframe of the motor-level vehicle (`betaflight-sim`).
+    pub rotors: RotorConfig,
     /// The NatNet motion-capture source (`launch.mocap_source = "natnet"`).
     pub natnet: NatNetConfig,
     /// The flight phases: take-off, hover, entry, exit, landing, abort.
@@ -513,6 +520,8 @@ impl Config {
         self.observer.validate()?;
         self.controller.validate()?;
         self.mavlink.validate()?;
+        self.betaflight.validate()?;
+        self.rotors.validate()?;
         self.natnet.validate()?;
         self.mission.validate()?;
         self.scheduling.validate()?;

@@ -111,6 +111,110 @@ impl Default for MavlinkConfig {
     }
 }
 
+/// `[betaflight]`: a Betaflight flight controller in acro mode (or its SITL),
+/// flown by `betaflight-bridge`; `sitl = true` lets the launcher start the
+/// firmware and the motor-level vehicle `betaflight-sim` too.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BetaflightConfig {
+    /// Fly Betaflight SITL: the launcher starts the firmware (in
+    /// `OUT/betaflight-sitl`, its `eeprom.bin` there) and `betaflight-sim`
+    /// besides `launch.vehicle = "betaflight-bridge"`.
+    pub sitl: bool,
+    /// The SITL binary; empty: `tools/betaflight/betaflight_4.6.0_SITL` in
+    /// the build's target folder (what `scripts/betaflight-sitl` builds).
+    pub sitl_binary: String,
+    /// MSP link: `tcp:HOST:PORT` (SITL: `tcp:127.0.0.1:5761`). The RC
+    /// frames go over UDP to the receiver (`receiver_port`); a serial MSP
+    /// link and MSP RC for real flight controllers are not in this version.
+    pub msp: String,
+    /// UDP port on which `betaflight-sim` plays the vehicle's radio receiver
+    /// (the bridge sends its RC frames here; 1024–65535).
+    pub receiver_port: u16,
+    /// The simulated receiver declares signal loss after this long without
+    /// a frame, s (a real receiver's failsafe timeout: 0.1–1). SITL's own
+    /// UDP receiver never does, so `betaflight-sim` then raises Betaflight's
+    /// FAILSAFE switch (`failsafe_channel`).
+    pub receiver_timeout_s: f64,
+    /// Controller commands older than this make the bridge stop sending RC,
+    /// s: the receiver's failsafe, then Betaflight's, take over. 0.02–2.
+    pub command_timeout_s: f64,
+    /// AUX channel (1-based: 1 = channel 5) whose high position arms.
+    pub arm_channel: u8,
+    /// AUX channel of Betaflight's FAILSAFE mode (the simulated receiver's
+    /// signal-loss output; a real receiver uses its own failsafe instead).
+    pub failsafe_channel: u8,
+    /// Full-motor mass-normalised thrust of the vehicle, m/s² (a thrust-stand
+    /// measurement; `betaflight-sim`: `plant.thrust_max_mps2`). 10–200.
+    pub thrust_max_mps2: f64,
+    /// Betaflight's motor output at zero throttle, armed, 0–1 (its
+    /// `dshot_idle_value` ÷ 10000: 0.055 by default).
+    pub motor_idle: f64,
+    /// Betaflight's `min_check`, µs: throttle at or below it is zero throttle.
+    pub rc_min_check_us: u16,
+    /// Betaflight's failsafe stage 2 throttle, µs (`failsafe_throttle`): a
+    /// little below hover, so its landing descends.
+    pub failsafe_throttle_us: u16,
+    /// Betaflight's failsafe stage 1 length, 0.1 s (`failsafe_delay`).
+    pub failsafe_delay_ds: u8,
+    /// Highest body rate the bridge may command, °/s: checked at start-up
+    /// against the firmware's full-stick rate and `controller.rate_max_dps`.
+    pub rate_max_dps: f64,
+}
+
+impl Default for BetaflightConfig {
+    fn default() -> Self {
+        Self {
+            sitl: false,
+            sitl_binary: String::new(),
+            msp: "tcp:127.0.0.1:5761".into(),
+            receiver_port: 9014,
+            receiver_timeout_s: 0.15,
+            command_timeout_s: 0.1,
+            arm_channel: 1,
+            failsafe_channel: 2,
+            thrust_max_mps2: 18.5,
+            motor_idle: 0.055,
+            rc_min_check_us: 1050,
+            failsafe_throttle_us: 1450,
+            failsafe_delay_ds: 5,
+            rate_max_dps: 600.0,
+        }
+    }
+}
+
+impl BetaflightConfig {
+    /// Checks every field against its accepted range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check_ranges!(self, "betaflight", {
+            receiver_port: 1024.0, 65535.0;
+            receiver_timeout_s: 0.02, 2.0;
+            command_timeout_s: 0.02, 2.0;
+            arm_channel: 1.0, 12.0;
+            failsafe_channel: 1.0, 12.0;
+            thrust_max_mps2: 10.0, 200.0;
+            motor_idle: 0.0, 0.3;
+            rc_min_check_us: 1000.0, 1200.0;
+            failsafe_throttle_us: 1000.0, 2000.0;
+            failsafe_delay_ds: 1.0, 200.0;
+            rate_max_dps: 10.0, 2000.0;
+        });
+        if self.arm_channel == self.failsafe_channel {
+            return Err(ConfigError::Invalid {
+                key: "betaflight.failsafe_channel".into(),
+                reason: "must differ from betaflight.arm_channel".into(),
+            });
+        }
+        if !self.msp.starts_with("tcp:") {
+            return Err(ConfigError::Invalid {
+                key: "betaflight.msp".into(),
+                reason: format!("must be tcp:HOST:PORT (got {:?})", self.msp),
+            });
+        }
+        Ok(())
+    }
+}
+
 /// Connection schemes the `mavlink` crate parses.
 const SCHEMES: [&str; 6] = [
     "udpin:",

@@ -72,7 +72,7 @@ macro_rules! integer_range_value {
     };
 }
 
-integer_range_value!(u16, u32, u64, usize);
+integer_range_value!(u8, u16, u32, u64, usize);
 
 /// Checks fields of a configuration section with [`check_range`], in order,
 /// each under the key `section.field`; the first out of range is the error:

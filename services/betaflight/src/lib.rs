@@ -12,6 +12,8 @@
 //!   outputs it gets back (`quad_ilc_core::rotors`), publishes `vehicle/state`
 //!   as plant-sim does, and plays the vehicle's radio receiver.
 
+pub mod bridge;
 pub mod msp;
 pub mod rates;
+pub mod sim;
 pub mod sitl;

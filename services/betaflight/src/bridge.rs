@@ -1,0 +1,403 @@
+//! `betaflight-bridge`: the controller's commands as RC channels for
+//! Betaflight in acro mode, in real time.
+//!
+//! - **Rates**: body rates (FLU) → stick deflections through the inverse of
+//!   the firmware's own rate curve ([`RateProfile`], read over MSP at
+//!   start-up and checked to reach `betaflight.rate_max_dps` on every axis),
+//!   so the commanded rate is the rate Betaflight tracks. Roll and pitch map
+//!   straight (Betaflight's roll right and pitch nose-down are FLU's +x and
+//!   +y); yaw is reversed (its stick right turns clockwise, FLU −z).
+//! - **Thrust**: collective mass-normalised thrust → throttle by the
+//!   calibration thrust = `thrust_max_mps2` · m², m = idle + (1 − idle) ·
+//!   throttle (m the motor output, [`Throttle`]).
+//! - **Arming** on an AUX channel (`betaflight.arm_channel`), high only after
+//!   the operator's start (`operator/command`) and low again once the
+//!   mission has landed (`mission/status`). Betaflight's own checks (throttle
+//!   low, level, calibrated) still decide; the bridge never arms by itself.
+//! - **Failsafe**: commands older than `betaflight.command_timeout_s` stop
+//!   the RC frames: the receiver's signal loss, then Betaflight's failsafe
+//!   (configured at start-up over MSP: stage 1 for `failsafe_delay_ds`, then
+//!   AUTO-LAND at `failsafe_throttle_us`), take over.
+//! - **Read-back**: a thread polls MSP (status, attitude, gyro) and the
+//!   bridge publishes it as `vehicle/link` at 10 Hz (`armed`, `offboard` =
+//!   armed in acro without failsafe, attitude, rates).
+
+use crate::msp::{self, i16_at, Msp, Status};
+use crate::rates::{RateProfile, PITCH, ROLL, YAW};
+use crate::sitl::{RcPacket, RC_CHANNELS};
+use anyhow::Context;
+use quad_ilc_core::config::ClockMode;
+use quad_ilc_core::hardware::BetaflightConfig;
+use quad_ilc_core::math::Quat;
+use quad_ilc_core::mission::{OperatorCommand, Phase};
+use quad_ilc_core::msg::{Command, Header, VehicleLink};
+use quad_ilc_kit::{secs, topics, ServiceKit};
+use quad_ilc_transport::{mono_ns, Pacer};
+use std::net::{TcpStream, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Permanent box id of ARM.
+pub const BOX_ARM: u8 = 0;
+/// Permanent box id of ANGLE.
+pub const BOX_ANGLE: u8 = 1;
+/// Permanent box id of HORIZON.
+pub const BOX_HORIZON: u8 = 2;
+/// Permanent box id of FAILSAFE.
+pub const BOX_FAILSAFE: u8 = 27;
+/// `failsafe_switch_mode` STAGE2: the switch starts the landing at once.
+const SWITCH_STAGE2: u8 = 2;
+/// Period of the housekeeping tick (staleness, status), s.
+const TICK_S: f64 = 0.01;
+/// Period of `vehicle/link`, s.
+const STATUS_PERIOD_S: f64 = 0.1;
+
+/// The throttle calibration: motor output m = idle + (1 − idle)·s for a
+/// throttle s ∈ [0, 1] (Betaflight's mixer at zero PID sum), thrust =
+/// `thrust_max` · m².
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Throttle {
+    /// Full-motor thrust, m/s².
+    pub thrust_max_mps2: f64,
+    /// Motor output at zero throttle.
+    pub idle: f64,
+    /// Betaflight's `min_check`, µs.
+    pub min_check_us: u16,
+}
+
+impl Throttle {
+    /// The throttle channel, µs, for a mass-normalised thrust.
+    pub fn channel(&self, thrust_mps2: f64) -> u16 {
+        let m = (thrust_mps2.max(0.0) / self.thrust_max_mps2)
+            .sqrt()
+            .min(1.0);
+        let s = ((m - self.idle) / (1.0 - self.idle)).clamp(0.0, 1.0);
+        if s == 0.0 {
+            return 1000;
+        }
+        let lo = f64::from(self.min_check_us);
+        (lo + s * (2000.0 - lo)).round() as u16
+    }
+}
+
+/// Channel of a stick deflection x ∈ [−1, 1], µs.
+fn stick(x: f64) -> u16 {
+    (1500.0 + 500.0 * x.clamp(-1.0, 1.0)).round() as u16
+}
+
+/// The RC frame for a command: AETR, then the AUX channels.
+pub fn frame(
+    profile: &RateProfile,
+    throttle: &Throttle,
+    cmd: &Command,
+    arm_index: usize,
+    armed: bool,
+) -> RcPacket {
+    let dps = cmd.body_rates.map(f64::to_degrees);
+    let mut channels = [1000u16; RC_CHANNELS];
+    channels[0] = stick(profile.deflection(ROLL, dps[0]));
+    channels[1] = stick(profile.deflection(PITCH, dps[1]));
+    channels[2] = throttle.channel(cmd.thrust_mps2);
+    channels[3] = stick(profile.deflection(YAW, -dps[2]));
+    channels[arm_index] = if armed { 2000 } else { 1000 };
+    RcPacket {
+        timestamp_us: cmd.header.publish_mono_ns / 1000,
+        channels,
+    }
+}
+
+/// Attitude from `MSP_ATTITUDE` (roll right, pitch nose-down, heading
+/// clockwise, as Betaflight counts them) as body FLU → world (z up).
+pub fn attitude(roll_ddeg: i16, pitch_ddeg: i16, heading_deg: i16) -> Quat {
+    let (r, p, h) = (
+        f64::from(roll_ddeg).to_radians() / 10.0,
+        f64::from(pitch_ddeg).to_radians() / 10.0,
+        f64::from(heading_deg).to_radians(),
+    );
+    Quat::from_euler_angles(r, p, -h)
+}
+
+/// What the read-back thread saw last.
+#[derive(Debug, Clone, Copy, Default)]
+struct Readback {
+    replies: u64,
+    last_reply: Option<Instant>,
+    status: Status,
+    attitude: [f64; 4],
+    rates: [f64; 3],
+}
+
+fn connect(address: &str, timeout: Duration) -> anyhow::Result<TcpStream> {
+    let target = address
+        .strip_prefix("tcp:")
+        .context("only tcp: MSP links are supported by this version")?;
+    let deadline = Instant::now() + timeout;
+    loop {
+        match TcpStream::connect(target) {
+            Ok(s) => {
+                s.set_read_timeout(Some(Duration::from_millis(20)))?;
+                s.set_nodelay(true)?;
+                return Ok(s);
+            }
+            Err(e) if Instant::now() < deadline => {
+                tracing::debug!("MSP {target}: {e}; retrying");
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            Err(e) => return Err(e).with_context(|| format!("MSP link {address}")),
+        }
+    }
+}
+
+/// Sets up the firmware: mode ranges for ARM and FAILSAFE, the failsafe
+/// procedure; returns its rate profile and box order.
+fn configure(
+    m: &mut Msp<TcpStream>,
+    bf: &BetaflightConfig,
+) -> anyhow::Result<(RateProfile, Vec<u8>)> {
+    let profile = RateProfile::parse(&m.request(msp::RC_TUNING, &[])?)?;
+    for (axis, name) in [(ROLL, "roll"), (PITCH, "pitch"), (YAW, "yaw")] {
+        let max = profile.max_dps(axis);
+        anyhow::ensure!(
+            max >= bf.rate_max_dps,
+            "Betaflight's full-stick {name} rate is {max:.0} °/s, below betaflight.rate_max_dps = {:.0}: raise its rates",
+            bf.rate_max_dps
+        );
+    }
+    let boxes = m.request(msp::BOXIDS, &[])?;
+    let range = |index: u8, id: u8, channel: u8| [index, id, channel - 1, 32, 48];
+    m.request(msp::SET_MODE_RANGE, &range(0, BOX_ARM, bf.arm_channel))?;
+    m.request(
+        msp::SET_MODE_RANGE,
+        &range(1, BOX_FAILSAFE, bf.failsafe_channel),
+    )?;
+    let mut fs = m.request(msp::FAILSAFE_CONFIG, &[])?;
+    anyhow::ensure!(fs.len() >= 8, "MSP_FAILSAFE_CONFIG: {} bytes", fs.len());
+    fs[0] = bf.failsafe_delay_ds;
+    fs[2..4].copy_from_slice(&bf.failsafe_throttle_us.to_le_bytes());
+    fs[4] = SWITCH_STAGE2;
+    fs[7] = 0; // AUTO-LAND
+    m.request(msp::SET_FAILSAFE_CONFIG, &fs[..8])?;
+    Ok((profile, boxes))
+}
+
+fn read_back(m: &mut Msp<TcpStream>, shared: &Mutex<Readback>) -> Result<(), msp::MspError> {
+    let status = Status::parse(&m.request(msp::STATUS_EX, &[])?)?;
+    let att = m.request(msp::ATTITUDE, &[])?;
+    let imu = m.request(msp::RAW_IMU, &[])?;
+    if att.len() < 6 || imu.len() < 12 {
+        return Err(msp::MspError::Short(msp::RAW_IMU, imu.len(), 12));
+    }
+    let q = attitude(i16_at(&att, 0), i16_at(&att, 2), i16_at(&att, 4));
+    // Betaflight's gyro axes are FLU-signed, in °/s.
+    let rates = [6, 8, 10].map(|at| f64::from(i16_at(&imu, at)).to_radians());
+    let mut r = shared.lock().unwrap_or_else(|e| e.into_inner());
+    r.replies += 3;
+    r.last_reply = Some(Instant::now());
+    r.status = status;
+    r.attitude = [q.w, q.i, q.j, q.k];
+    r.rates = rates;
+    Ok(())
+}
+
+/// Runs the bridge until shutdown.
+pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
+    let cfg = &kit.cfg;
+    let bf = cfg.betaflight.clone();
+    if kit.clock() != ClockMode::RealTime {
+        return Err(quad_ilc_core::config::ConfigError::Invalid {
+            key: "launch.clock".into(),
+            reason: "betaflight-bridge runs in real time only".into(),
+        }
+        .into());
+    }
+    anyhow::ensure!(
+        cfg.controller.rate_max_dps <= bf.rate_max_dps,
+        "controller.rate_max_dps = {} exceeds betaflight.rate_max_dps = {}",
+        cfg.controller.rate_max_dps,
+        bf.rate_max_dps
+    );
+    let mut link = Msp::new(
+        connect(&bf.msp, Duration::from_secs(30))?,
+        Duration::from_secs(2),
+    );
+    let (profile, boxes) = configure(&mut link, &bf).context("configuring Betaflight over MSP")?;
+    tracing::info!(
+        kind = ?profile.kind,
+        roll_max_dps = profile.max_dps(ROLL),
+        yaw_max_dps = profile.max_dps(YAW),
+        "Betaflight rate profile read; ARM on AUX{}, FAILSAFE on AUX{}",
+        bf.arm_channel,
+        bf.failsafe_channel
+    );
+    let bit_of = |id: u8| boxes.iter().position(|b| *b == id).map(|i| 1u32 << i);
+    let (arm_bit, failsafe_bit) = (bit_of(BOX_ARM), bit_of(BOX_FAILSAFE));
+    let level_bits = bit_of(BOX_ANGLE).unwrap_or(0) | bit_of(BOX_HORIZON).unwrap_or(0);
+    let shared = Arc::new(Mutex::new(Readback::default()));
+    let stop = Arc::new(AtomicBool::new(false));
+    let reader = {
+        let (shared, stop) = (shared.clone(), stop.clone());
+        std::thread::Builder::new()
+            .name("msp-read-back".into())
+            .spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    if let Err(e) = read_back(&mut link, &shared) {
+                        tracing::warn!("MSP read-back: {e}");
+                        if matches!(e, msp::MspError::Io(_)) {
+                            return;
+                        }
+                    }
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            })?
+    };
+    let throttle = Throttle {
+        thrust_max_mps2: bf.thrust_max_mps2,
+        idle: bf.motor_idle,
+        min_check_us: bf.rc_min_check_us,
+    };
+    let arm_index = 3 + usize::from(bf.arm_channel);
+    let rc = UdpSocket::bind("127.0.0.1:0")?;
+    let receiver = ("127.0.0.1", bf.receiver_port);
+
+    let link_pub = kit.publisher(topics::LINK)?;
+    let commands = kit.subscriber(topics::COMMAND)?;
+    let operator = kit.side_subscriber(topics::OPERATOR)?;
+    let mission = kit.side_subscriber(topics::MISSION_STATUS)?;
+    let tick = Pacer::new(secs(TICK_S))?;
+    let mut waiter = kit.waiter();
+    waiter.attach(&commands)?;
+    waiter.attach_pacer(&tick)?;
+    let started = Instant::now();
+    let mut out = VehicleLink::default();
+    let (mut last_cmd, mut arm, mut stale) = (None::<Instant>, false, false);
+    let mut last_status = f64::NEG_INFINITY;
+    let result = loop {
+        let wake = waiter.wait(Duration::from_secs(1))?;
+        if wake.shutdown() {
+            break Ok(());
+        }
+        let now = Instant::now();
+        while let Some(r) = operator.try_recv()? {
+            if OperatorCommand::of(&r) == OperatorCommand::Start && !arm {
+                tracing::warn!("operator start: arming (AUX{} high)", bf.arm_channel);
+                arm = true;
+            }
+        }
+        while let Some(s) = mission.try_recv()? {
+            if s.phase() == Phase::Landed && arm {
+                tracing::warn!("the mission landed: disarming (AUX{} low)", bf.arm_channel);
+                arm = false;
+            }
+        }
+        while let Some(cmd) = commands.try_recv()? {
+            out.commands_received += 1;
+            last_cmd = Some(now);
+            if stale {
+                tracing::warn!("commands are back: RC frames resume");
+                stale = false;
+            }
+            let f = frame(&profile, &throttle, &cmd, arm_index, arm);
+            rc.send_to(&f.encode(), receiver)?;
+            out.setpoints_sent += 1;
+        }
+        if let Some(at) = last_cmd {
+            if !stale && now.duration_since(at) > secs(bf.command_timeout_s) {
+                stale = true;
+                out.failsafe_count += 1;
+                tracing::warn!(
+                    "commands stale for more than {} s: RC frames stopped, the receiver's and Betaflight's failsafe take over",
+                    bf.command_timeout_s
+                );
+            }
+        }
+        let t = now.duration_since(started).as_secs_f64();
+        if t - last_status >= STATUS_PERIOD_S {
+            last_status = t;
+            let r = *shared.lock().unwrap_or_else(|e| e.into_inner());
+            let has = |bit: Option<u32>| bit.is_some_and(|b| r.status.modes & b != 0);
+            out.header = Header::new(out.header.seq + 1, 0, t, f64::NAN);
+            out.header.publish_mono_ns = mono_ns();
+            out.heartbeats = r.replies;
+            out.heartbeat_age_s = r
+                .last_reply
+                .map_or(-1.0, |l| now.duration_since(l).as_secs_f64());
+            out.command_age_s = last_cmd.map_or(-1.0, |l| now.duration_since(l).as_secs_f64());
+            out.attitude = r.attitude;
+            out.body_rates = r.rates;
+            out.custom_mode = r.status.modes;
+            out.base_mode = r.status.arming_disabled;
+            out.armed = u32::from(has(arm_bit));
+            out.offboard =
+                u32::from(has(arm_bit) && !has(failsafe_bit) && r.status.modes & level_bits == 0);
+            out.state = match (last_cmd, stale) {
+                (None, _) => VehicleLink::STATE_IDLE,
+                (Some(_), false) => VehicleLink::STATE_STREAMING,
+                (Some(_), true) => VehicleLink::STATE_FAILSAFE,
+            };
+            link_pub.send(&out)?;
+        }
+    };
+    stop.store(true, Ordering::Relaxed);
+    let _ = reader.join();
+    result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn throttle() -> Throttle {
+        Throttle {
+            thrust_max_mps2: 18.5,
+            idle: 0.055,
+            min_check_us: 1050,
+        }
+    }
+
+    #[test]
+    fn thrust_maps_through_the_motor_curve_and_idle_is_zero_throttle() {
+        let t = throttle();
+        assert_eq!(t.channel(0.0), 1000);
+        assert_eq!(t.channel(0.5 * 18.5 * 0.055 * 0.055), 1000);
+        assert_eq!(t.channel(18.5), 2000);
+        assert_eq!(t.channel(40.0), 2000);
+        // Half motor output: a quarter of the full thrust.
+        let half = t.channel(18.5 * 0.25);
+        let s = (0.5 - 0.055) / (1.0 - 0.055);
+        assert_eq!(half, (1050.0 + s * 950.0_f64).round() as u16);
+    }
+
+    #[test]
+    fn rates_map_through_the_firmwares_curve_with_yaw_reversed() {
+        let p = RateProfile::default_4_6();
+        let cmd = Command {
+            body_rates: [0.5, -0.3, 0.4],
+            thrust_mps2: 9.81,
+            ..Command::default()
+        };
+        let f = frame(&p, &throttle(), &cmd, 4, true);
+        let back = |ch: u16, axis: usize| p.rate_dps(axis, (f64::from(ch) - 1500.0) / 500.0);
+        // Within one RC step of the curve's slope.
+        assert!((back(f.channels[0], ROLL) - 0.5f64.to_degrees()).abs() < 1.0);
+        assert!((back(f.channels[1], PITCH) + 0.3f64.to_degrees()).abs() < 1.0);
+        assert!((back(f.channels[3], YAW) + 0.4f64.to_degrees()).abs() < 1.0);
+        assert!(f.channels[3] < 1500, "yaw left (FLU +z) is stick left");
+        assert_eq!(f.channels[4], 2000);
+        assert_eq!(frame(&p, &throttle(), &cmd, 4, false).channels[4], 1000);
+    }
+
+    #[test]
+    fn msp_attitude_becomes_a_flu_quaternion() {
+        // Rolled right 10°: the body's y (left) axis points up a little.
+        let q = attitude(100, 0, 0);
+        let left = q * quad_ilc_core::math::Vec3::y();
+        assert!(left.z > 0.17 && left.z < 0.18, "{left}");
+        // Pitched nose-down 10°: the nose points down.
+        let nose = attitude(0, 100, 0) * quad_ilc_core::math::Vec3::x();
+        assert!(nose.z < -0.17, "{nose}");
+        // Heading 90° (clockwise): the nose points to world −y.
+        let nose = attitude(0, 0, 90) * quad_ilc_core::math::Vec3::x();
+        assert!((nose.y + 1.0).abs() < 1e-9, "{nose}");
+    }
+}
