@@ -24,6 +24,24 @@ use std::time::{Duration, Instant};
 /// is played by `launch.vehicle` (plant-sim by default).
 pub const ROLES: [&str; 5] = ["learner", "controller", "observer", "mocap-feed", "vehicle"];
 
+/// Name of the Betaflight SITL firmware process.
+pub const SITL_FIRMWARE: &str = "betaflight-sitl";
+/// Name (and binary) of the motor-level vehicle flown by the SITL.
+pub const SITL_SIM: &str = "betaflight-sim";
+
+/// `name` on `PATH`.
+fn which(name: &str) -> Option<PathBuf> {
+    std::env::var_os("PATH")
+        .map(|p| {
+            std::env::split_paths(&p)
+                .map(|d| d.join(name))
+                .collect::<Vec<_>>()
+        })
+        .unwrap_or_default()
+        .into_iter()
+        .find(|p| p.is_file())
+}
+
 /// Name (and binary) of the recorder process.
 pub const RECORDER: &str = "recorder";
 
@@ -79,6 +97,70 @@ impl PipelineSpec<'_> {
         }
         let log = self.logs.join(format!("{binary}.log"));
         Ok(ChildSpec::new(&binary, find_binary(&binary)?, argv, log))
+    }
+
+    /// The processes besides the roles that the vehicle needs, started
+    /// just before it (in this order) and stopped just after it: with
+    /// `betaflight.sitl`, the firmware (in `out/betaflight-sitl`, where it
+    /// keeps its `eeprom.bin`) and the motor-level vehicle `betaflight-sim`.
+    pub fn vehicle_extras(&self, out: &Path) -> anyhow::Result<Vec<ChildSpec>> {
+        if !self.cfg.betaflight.sitl {
+            return Ok(Vec::new());
+        }
+        let firmware = match self.cfg.betaflight.sitl_binary.as_str() {
+            "" => {
+                let sim = find_binary(SITL_SIM)?;
+                let dir = sim
+                    .parent()
+                    .and_then(Path::parent)
+                    .unwrap_or(Path::new("."));
+                dir.join("tools/betaflight/betaflight_4.6.0_SITL")
+            }
+            given => PathBuf::from(given),
+        };
+        anyhow::ensure!(
+            firmware.is_file(),
+            "Betaflight SITL not found at {} (build it with scripts/betaflight-sitl, or set betaflight.sitl_binary)",
+            firmware.display()
+        );
+        // Argument 1 is the address it sends its motor outputs to; the
+        // prefix after it (ignored by the firmware) names the run's process.
+        let mut argv = vec!["127.0.0.1".to_string(), self.prefix.clone()];
+        let firmware = match which("stdbuf") {
+            // Its log line by line (it writes with printf, to a file).
+            Some(stdbuf) => {
+                let mut a = vec!["-oL".to_string(), firmware.display().to_string()];
+                a.append(&mut argv);
+                argv = a;
+                stdbuf
+            }
+            None => firmware,
+        };
+        let program = match which("setpriv") {
+            // It dies with the launcher, as the services do.
+            Some(setpriv) => {
+                let mut a = vec!["--pdeathsig".into(), "TERM".into(), "--".into()];
+                a.push(firmware.display().to_string());
+                a.append(&mut argv);
+                argv = a;
+                setpriv
+            }
+            None => firmware,
+        };
+        let mut sitl = ChildSpec::new(
+            SITL_FIRMWARE,
+            program,
+            argv,
+            self.logs.join(format!("{SITL_FIRMWARE}.log")),
+        );
+        sitl.cwd = Some(out.join(SITL_FIRMWARE));
+        let sim = ChildSpec::new(
+            SITL_SIM,
+            find_binary(SITL_SIM)?,
+            service_args(&self.config_file, &self.prefix, self.cfg.launch.clock),
+            self.logs.join(format!("{SITL_SIM}.log")),
+        );
+        Ok(vec![sitl, sim])
     }
 
     /// The recorder, writing into `out` (CSV files too if `csv`); its stdout
@@ -137,11 +219,19 @@ pub fn start(
     supervisor: &mut Supervisor,
     transport: &Transport,
     recorder: usize,
+    out: &Path,
     interrupted: &dyn Fn() -> bool,
 ) -> Result<(), StartStop> {
     let mut probe = Probe::new(transport);
     let see_logs = || format!("stopped the other processes (see {})", spec.logs.display());
+    // Checked before any service starts: a missing firmware is one line.
+    let mut extras = spec.vehicle_extras(out).map_err(StartStop::Failed)?;
     for role in ROLES {
+        if role == "vehicle" {
+            for extra in extras.drain(..) {
+                supervisor.spawn(extra).map_err(StartStop::Failed)?;
+            }
+        }
         let child = spec.child(role).map_err(StartStop::Failed)?;
         let name = child.name.clone();
         supervisor.spawn(child).map_err(StartStop::Failed)?;

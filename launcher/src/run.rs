@@ -178,6 +178,7 @@ fn run_pipeline(
         &mut supervisor,
         transport,
         usize::from(l.record),
+        &l.out,
         &|| follow.interrupted(),
     );
     let result = match started_up {
@@ -205,6 +206,12 @@ fn run_pipeline(
     // Sources first, then the recorder, which closes its files.
     for role in ROLES.iter().rev() {
         supervisor.stop(&[spec.binary(role).as_str()], PIPELINE_GRACE);
+        if *role == "vehicle" {
+            supervisor.stop(
+                &[pipeline::SITL_SIM, pipeline::SITL_FIRMWARE],
+                PIPELINE_GRACE,
+            );
+        }
     }
     supervisor.stop(&[RECORDER], RECORDER_GRACE);
     recorder.drain(&mut supervisor);

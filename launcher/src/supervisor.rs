@@ -44,6 +44,8 @@ pub struct ChildSpec {
     pub log_path: PathBuf,
     /// Read stdout line by line ([`Supervisor::next_line`]) instead of logging it.
     pub stdout_lines: bool,
+    /// Working folder of the child (created if missing); `None`: the launcher's.
+    pub cwd: Option<PathBuf>,
 }
 
 impl ChildSpec {
@@ -61,6 +63,7 @@ impl ChildSpec {
             env: Vec::new(),
             log_path,
             stdout_lines: false,
+            cwd: None,
         }
     }
 }
@@ -339,7 +342,13 @@ fn start(spec: &ChildSpec) -> anyhow::Result<Child> {
     } else {
         open()?.into()
     };
-    Command::new(&spec.program)
+    let mut command = Command::new(&spec.program);
+    if let Some(dir) = &spec.cwd {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create the folder {}", dir.display()))?;
+        command.current_dir(dir);
+    }
+    command
         .args(&spec.args)
         .envs(spec.env.iter().map(|(k, v)| (k, v)))
         // Services exit with the launcher (see `quad_ilc_kit::exit_with_parent`).

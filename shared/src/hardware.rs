@@ -157,6 +157,12 @@ pub struct BetaflightConfig {
     pub failsafe_throttle_us: u16,
     /// Betaflight's failsafe stage 1 length, 0.1 s (`failsafe_delay`).
     pub failsafe_delay_ds: u8,
+    /// Betaflight's rate-loop gains `[P, I, D]` for roll, pitch and yaw, set
+    /// over MSP at start-up (its units, 0–255); empty: the firmware's own
+    /// (4.6: roll 45/80/30, pitch 47/84/34, yaw 45/80/0, tuned for light
+    /// 5-inch racers). A heavier airframe with slower motors needs its own
+    /// tune, as on a real vehicle (see `docs/hardware.md`).
+    pub pids: Vec<[u8; 3]>,
     /// Highest body rate the bridge may command, °/s: checked at start-up
     /// against the firmware's full-stick rate and `controller.rate_max_dps`.
     pub rate_max_dps: f64,
@@ -178,6 +184,7 @@ impl Default for BetaflightConfig {
             rc_min_check_us: 1050,
             failsafe_throttle_us: 1450,
             failsafe_delay_ds: 5,
+            pids: Vec::new(),
             rate_max_dps: 600.0,
         }
     }
@@ -199,6 +206,15 @@ impl BetaflightConfig {
             failsafe_delay_ds: 1.0, 200.0;
             rate_max_dps: 10.0, 2000.0;
         });
+        if !(self.pids.is_empty() || self.pids.len() == 3) {
+            return Err(ConfigError::Invalid {
+                key: "betaflight.pids".into(),
+                reason: format!(
+                    "must be empty or [[P, I, D] of roll, of pitch, of yaw] (got {} entries)",
+                    self.pids.len()
+                ),
+            });
+        }
         if self.arm_channel == self.failsafe_channel {
             return Err(ConfigError::Invalid {
                 key: "betaflight.failsafe_channel".into(),

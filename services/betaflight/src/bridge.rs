@@ -178,6 +178,15 @@ fn configure(
     fs[4] = SWITCH_STAGE2;
     fs[7] = 0; // AUTO-LAND
     m.request(msp::SET_FAILSAFE_CONFIG, &fs[..8])?;
+    if !bf.pids.is_empty() {
+        let mut pids = m.request(msp::PID, &[])?;
+        anyhow::ensure!(pids.len() >= 9, "MSP_PID: {} bytes", pids.len());
+        for (axis, gains) in bf.pids.iter().enumerate() {
+            pids[3 * axis..3 * axis + 3].copy_from_slice(gains);
+        }
+        m.request(msp::SET_PID, &pids)?;
+        tracing::info!(pids = ?bf.pids, "Betaflight rate-loop gains set");
+    }
     Ok((profile, boxes))
 }
 
@@ -272,6 +281,7 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
     let mut out = VehicleLink::default();
     let (mut last_cmd, mut arm, mut stale) = (None::<Instant>, false, false);
     let mut last_status = f64::NEG_INFINITY;
+    let mut last_seen = Status::default();
     let result = loop {
         let wake = waiter.wait(Duration::from_secs(1))?;
         if wake.shutdown() {
@@ -291,6 +301,9 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
             }
         }
         while let Some(cmd) = commands.try_recv()? {
+            if out.commands_received == 0 {
+                tracing::info!("first controller command: RC frames start");
+            }
             out.commands_received += 1;
             last_cmd = Some(now);
             if stale {
@@ -315,6 +328,14 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
         if t - last_status >= STATUS_PERIOD_S {
             last_status = t;
             let r = *shared.lock().unwrap_or_else(|e| e.into_inner());
+            if r.status != last_seen {
+                tracing::info!(
+                    modes = format!("{:#x}", r.status.modes),
+                    arming_disabled = format!("{:#x}", r.status.arming_disabled),
+                    "Betaflight status"
+                );
+                last_seen = r.status;
+            }
             let has = |bit: Option<u32>| bit.is_some_and(|b| r.status.modes & b != 0);
             out.header = Header::new(out.header.seq + 1, 0, t, f64::NAN);
             out.header.publish_mono_ns = mono_ns();

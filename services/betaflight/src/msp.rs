@@ -19,6 +19,10 @@ pub const RAW_IMU: u8 = 102;
 pub const ATTITUDE: u8 = 108;
 /// `MSP_RC_TUNING`: the rate profile.
 pub const RC_TUNING: u8 = 111;
+/// `MSP_PID`: P, I, D of each PID item (roll, pitch, yaw first).
+pub const PID: u8 = 112;
+/// `MSP_SET_PID`.
+pub const SET_PID: u8 = 202;
 /// `MSP_BOXIDS`: the permanent ids of the boxes, in the order of the mode flags.
 pub const BOXIDS: u8 = 119;
 /// `MSP_STATUS_EX`: mode flags and arming-disable flags.

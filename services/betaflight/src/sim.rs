@@ -59,6 +59,8 @@ pub struct Receiver {
     failsafe_index: usize,
     last: Option<(Instant, RcPacket)>,
     lost: bool,
+    /// Frames received from the bridge.
+    pub frames: u64,
 }
 
 impl Receiver {
@@ -70,6 +72,7 @@ impl Receiver {
             failsafe_index: 3 + usize::from(failsafe_channel),
             last: None,
             lost: false,
+            frames: 0,
         }
     }
 
@@ -166,6 +169,9 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
         let mut buf = [0u8; 64];
         while let Ok(len) = motors.recv(&mut buf) {
             if let Some(m) = decode_motors(&buf[..len]) {
+                if motor_packets == 0 {
+                    tracing::info!("first motor outputs from the firmware: {m:?}");
+                }
                 outputs = m;
                 motor_packets += 1;
             }
@@ -173,6 +179,10 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
         let now = Instant::now();
         while let Ok(len) = radio.recv(&mut buf) {
             if let Some(frame) = RcPacket::decode(&buf[..len]) {
+                if receiver.frames == 0 {
+                    tracing::info!("receiver: first RC frame {:?}", frame.channels);
+                }
+                receiver.frames += 1;
                 let out = receiver.on_frame(frame, now);
                 firmware.send_to(&out.encode(), ("127.0.0.1", RC_PORT))?;
             }

@@ -67,9 +67,12 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     let operator = kit.side_subscriber(topics::OPERATOR)?;
     // On hardware the mission waits for the vehicle's own report of armed and
     // OFFBOARD (`mission.require_armed_offboard`) and watches the link.
-    let link = (cfg.launch.vehicle == "mavlink-bridge")
-        .then(|| kit.subscriber(topics::LINK))
-        .transpose()?;
+    let link = matches!(
+        cfg.launch.vehicle.as_str(),
+        "mavlink-bridge" | "betaflight-bridge"
+    )
+    .then(|| kit.subscriber(topics::LINK))
+    .transpose()?;
     if link.is_some() {
         stage.vehicle(VehicleReport {
             link_healthy: false,
