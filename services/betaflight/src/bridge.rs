@@ -48,8 +48,9 @@ pub const BOX_HORIZON: u8 = 2;
 pub const BOX_FAILSAFE: u8 = 27;
 /// `failsafe_switch_mode` STAGE2: the switch starts the landing at once.
 const SWITCH_STAGE2: u8 = 2;
-/// Period of the housekeeping tick (staleness, status), s.
-const TICK_S: f64 = 0.01;
+/// Period of the housekeeping tick (staleness, status, a test pattern's
+/// commands), s.
+const TICK_S: f64 = 0.005;
 /// Period of `vehicle/link`, s.
 const STATUS_PERIOD_S: f64 = 0.1;
 
@@ -209,8 +210,55 @@ fn read_back(m: &mut Msp<TcpStream>, shared: &Mutex<Readback>) -> Result<(), msp
     Ok(())
 }
 
-/// Runs the bridge until shutdown.
-pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
+/// Bench patterns: the bridge makes its own commands (published on
+/// `command`, as the controller's would be) and arms by itself once the
+/// firmware allows it. For SITL, or a real vehicle with its propellers off.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Pattern {
+    /// Climb open loop (1.25 g for 1 s, 0.75 g for 1 s), then hover thrust
+    /// and zero rates until stopped.
+    Hover,
+    /// The climb of `hover`, then body-rate steps of ±0.5 rad/s, 0.4 s each,
+    /// on roll, pitch and yaw in turn (each axis back where it began), then
+    /// the commands stop: Betaflight's failsafe lands the vehicle.
+    RateSteps,
+}
+
+/// Start of the rate steps in a pattern, s after arming.
+pub const STEPS_FROM_S: f64 = 2.5;
+/// Length of one rate step, s.
+pub const STEP_S: f64 = 0.4;
+/// Size of the rate steps, rad/s.
+pub const STEP_RADPS: f64 = 0.5;
+
+impl Pattern {
+    /// The command `t` s after the firmware armed; `None` once it is over.
+    pub fn command(self, t: f64) -> Option<Command> {
+        use quad_ilc_core::math::GRAVITY;
+        let (thrust, rates) = match t {
+            t if t < 1.0 => (1.25 * GRAVITY, [0.0; 3]),
+            t if t < 2.0 => (0.75 * GRAVITY, [0.0; 3]),
+            t if self == Pattern::Hover || t < STEPS_FROM_S => (GRAVITY, [0.0; 3]),
+            t => {
+                let k = ((t - STEPS_FROM_S) / STEP_S) as usize;
+                if k >= 6 {
+                    return None;
+                }
+                let mut rates = [0.0; 3];
+                rates[k / 2] = if k % 2 == 0 { STEP_RADPS } else { -STEP_RADPS };
+                (GRAVITY, rates)
+            }
+        };
+        Some(Command {
+            thrust_mps2: thrust,
+            body_rates: rates,
+            ..Command::default()
+        })
+    }
+}
+
+/// Runs the bridge until shutdown; with a `pattern`, on its own commands.
+pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
     let cfg = &kit.cfg;
     let bf = cfg.betaflight.clone();
     if kit.clock() != ClockMode::RealTime {
@@ -271,6 +319,9 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
 
     let link_pub = kit.publisher(topics::LINK)?;
     let commands = kit.subscriber(topics::COMMAND)?;
+    let own = pattern
+        .map(|_| kit.publisher(topics::COMMAND))
+        .transpose()?;
     let operator = kit.side_subscriber(topics::OPERATOR)?;
     let mission = kit.side_subscriber(topics::MISSION_STATUS)?;
     let tick = Pacer::new(secs(TICK_S))?;
@@ -279,7 +330,14 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
     waiter.attach_pacer(&tick)?;
     let started = Instant::now();
     let mut out = VehicleLink::default();
-    let (mut last_cmd, mut arm, mut stale) = (None::<Instant>, false, false);
+    let (mut last_cmd, mut arm, mut stale) = (None::<Instant>, pattern.is_some(), false);
+    let (mut armed_at, mut seq) = (None::<Instant>, 0u64);
+    if pattern.is_some() {
+        tracing::warn!(
+            "test pattern {pattern:?}: arming by itself (AUX{} high)",
+            bf.arm_channel
+        );
+    }
     let mut last_status = f64::NEG_INFINITY;
     let mut last_seen = Status::default();
     let result = loop {
@@ -297,6 +355,32 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
         while let Some(s) = mission.try_recv()? {
             if s.phase() == Phase::Landed && arm {
                 tracing::warn!("the mission landed: disarming (AUX{} low)", bf.arm_channel);
+                arm = false;
+            }
+        }
+        if let (Some(p), Some(own)) = (pattern, &own) {
+            let r = *shared.lock().unwrap_or_else(|e| e.into_inner());
+            let is_armed = arm_bit.is_some_and(|b| r.status.modes & b != 0);
+            if armed_at.is_none() && is_armed {
+                tracing::info!("test pattern: armed; flying it");
+                armed_at = Some(now);
+            }
+            let cmd = match armed_at {
+                None => Some(Command::default()),
+                Some(at) => p.command(now.duration_since(at).as_secs_f64()),
+            };
+            if let Some(mut cmd) = cmd {
+                seq += 1;
+                cmd.header = Header::new(
+                    seq,
+                    seq,
+                    now.duration_since(started).as_secs_f64(),
+                    f64::NAN,
+                );
+                cmd.header.publish_mono_ns = mono_ns();
+                own.send(&cmd)?;
+            } else if arm {
+                tracing::warn!("test pattern over: commands stop");
                 arm = false;
             }
         }

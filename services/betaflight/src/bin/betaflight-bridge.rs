@@ -4,13 +4,18 @@
 use quad_ilc_kit::{service_args, service_main};
 use std::process::ExitCode;
 
-/// No arguments beyond the common ones.
+/// The bridge's own arguments.
 #[derive(Debug, clap::Args)]
-struct Args {}
+struct Args {
+    /// Fly a bench pattern instead of the controller's commands (SITL, or
+    /// a real vehicle with its propellers off): arms by itself.
+    #[arg(long, value_enum)]
+    test_pattern: Option<betaflight::bridge::Pattern>,
+}
 
 fn main() -> ExitCode {
     let args = service_args!(Args);
     service_main("betaflight-bridge", &args.common, |kit| {
-        betaflight::bridge::run(&kit)
+        betaflight::bridge::run(&kit, args.own.test_pattern)
     })
 }
