@@ -152,9 +152,11 @@ pub struct BetaflightConfig {
     pub motor_idle: f64,
     /// Betaflight's `min_check`, µs: throttle at or below it is zero throttle.
     pub rc_min_check_us: u16,
-    /// Betaflight's failsafe stage 2 throttle, µs (`failsafe_throttle`): a
-    /// little below hover, so its landing descends.
-    pub failsafe_throttle_us: u16,
+    /// Thrust of Betaflight's failsafe landing (stage 2), m/s²: set as its
+    /// `failsafe_throttle` through the throttle calibration; a little below
+    /// hover (0.9 g), so the landing descends. Stage 1 holds the last
+    /// throttle (its throttle channel's RX-fail mode set to HOLD).
+    pub failsafe_thrust_mps2: f64,
     /// Betaflight's failsafe stage 1 length, 0.1 s (`failsafe_delay`).
     pub failsafe_delay_ds: u8,
     /// Betaflight's rate-loop gains `[P, I, D]` for roll, pitch and yaw, set
@@ -182,7 +184,7 @@ impl Default for BetaflightConfig {
             thrust_max_mps2: 18.5,
             motor_idle: 0.055,
             rc_min_check_us: 1050,
-            failsafe_throttle_us: 1450,
+            failsafe_thrust_mps2: 0.9 * crate::math::GRAVITY,
             failsafe_delay_ds: 5,
             pids: Vec::new(),
             rate_max_dps: 600.0,
@@ -202,7 +204,7 @@ impl BetaflightConfig {
             thrust_max_mps2: 10.0, 200.0;
             motor_idle: 0.0, 0.3;
             rc_min_check_us: 1000.0, 1200.0;
-            failsafe_throttle_us: 1000.0, 2000.0;
+            failsafe_thrust_mps2: 0.0, 200.0;
             failsafe_delay_ds: 1.0, 200.0;
             rate_max_dps: 10.0, 2000.0;
         });

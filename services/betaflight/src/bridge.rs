@@ -46,6 +46,12 @@ pub const BOX_ANGLE: u8 = 1;
 pub const BOX_HORIZON: u8 = 2;
 /// Permanent box id of FAILSAFE.
 pub const BOX_FAILSAFE: u8 = 27;
+/// `MSP_RAW_IMU` gyro units per °/s (SITL's `GYRO_SCALE`, and 2000 °/s-range
+/// sensors such as the MPU6000's).
+const GYRO_LSB_PER_DPS: f64 = 16.4;
+/// `ARMING_DISABLED_ARM_SWITCH`: set whenever the switch is up while
+/// another flag refuses arming.
+const ARM_SWITCH_FLAG: u32 = 1 << 28;
 /// `failsafe_switch_mode` STAGE2: the switch starts the landing at once.
 const SWITCH_STAGE2: u8 = 2;
 /// Period of the housekeeping tick (staleness, status, a test pattern's
@@ -124,6 +130,8 @@ pub fn attitude(roll_ddeg: i16, pitch_ddeg: i16, heading_deg: i16) -> Quat {
 struct Readback {
     replies: u64,
     last_reply: Option<Instant>,
+    /// CLOCK_MONOTONIC time of the attitude and gyro reply, ns.
+    read_mono_ns: u64,
     status: Status,
     attitude: [f64; 4],
     rates: [f64; 3],
@@ -155,8 +163,20 @@ fn connect(address: &str, timeout: Duration) -> anyhow::Result<TcpStream> {
 fn configure(
     m: &mut Msp<TcpStream>,
     bf: &BetaflightConfig,
+    throttle: &Throttle,
 ) -> anyhow::Result<(RateProfile, Vec<u8>)> {
-    let profile = RateProfile::parse(&m.request(msp::RC_TUNING, &[])?)?;
+    // The firmware answers once its scheduler runs (after its first sensor
+    // packets): the first request is retried for a while.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let tuning = loop {
+        match m.request(msp::RC_TUNING, &[]) {
+            Err(msp::MspError::Timeout(..)) if Instant::now() < deadline => {
+                tracing::info!("no MSP reply yet; asking again");
+            }
+            other => break other?,
+        }
+    };
+    let profile = RateProfile::parse(&tuning)?;
     for (axis, name) in [(ROLL, "roll"), (PITCH, "pitch"), (YAW, "yaw")] {
         let max = profile.max_dps(axis);
         anyhow::ensure!(
@@ -175,10 +195,18 @@ fn configure(
     let mut fs = m.request(msp::FAILSAFE_CONFIG, &[])?;
     anyhow::ensure!(fs.len() >= 8, "MSP_FAILSAFE_CONFIG: {} bytes", fs.len());
     fs[0] = bf.failsafe_delay_ds;
-    fs[2..4].copy_from_slice(&bf.failsafe_throttle_us.to_le_bytes());
+    let landing = throttle.channel(bf.failsafe_thrust_mps2);
+    fs[2..4].copy_from_slice(&landing.to_le_bytes());
     fs[4] = SWITCH_STAGE2;
     fs[7] = 0; // AUTO-LAND
     m.request(msp::SET_FAILSAFE_CONFIG, &fs[..8])?;
+    // Stage 1 holds the throttle (Betaflight's default drops it to idle).
+    m.request(msp::SET_RXFAIL_CONFIG, &[2, 1, 0xdc, 0x05])?;
+    tracing::info!(
+        landing_throttle_us = landing,
+        "Betaflight failsafe: stage 1 holds the sticks' last throttle for {} s, then AUTO-LAND",
+        f64::from(bf.failsafe_delay_ds) / 10.0
+    );
     if !bf.pids.is_empty() {
         let mut pids = m.request(msp::PID, &[])?;
         anyhow::ensure!(pids.len() >= 9, "MSP_PID: {} bytes", pids.len());
@@ -195,15 +223,17 @@ fn read_back(m: &mut Msp<TcpStream>, shared: &Mutex<Readback>) -> Result<(), msp
     let status = Status::parse(&m.request(msp::STATUS_EX, &[])?)?;
     let att = m.request(msp::ATTITUDE, &[])?;
     let imu = m.request(msp::RAW_IMU, &[])?;
+    let read_mono_ns = mono_ns();
     if att.len() < 6 || imu.len() < 12 {
         return Err(msp::MspError::Short(msp::RAW_IMU, imu.len(), 12));
     }
     let q = attitude(i16_at(&att, 0), i16_at(&att, 2), i16_at(&att, 4));
-    // Betaflight's gyro axes are FLU-signed, in °/s.
-    let rates = [6, 8, 10].map(|at| f64::from(i16_at(&imu, at)).to_radians());
+    // Betaflight's gyro axes are FLU-signed, in the sensor's 1/16.4 °/s.
+    let rates = [6, 8, 10].map(|at| (f64::from(i16_at(&imu, at)) / GYRO_LSB_PER_DPS).to_radians());
     let mut r = shared.lock().unwrap_or_else(|e| e.into_inner());
     r.replies += 3;
     r.last_reply = Some(Instant::now());
+    r.read_mono_ns = read_mono_ns;
     r.status = status;
     r.attitude = [q.w, q.i, q.j, q.k];
     r.rates = rates;
@@ -215,40 +245,62 @@ fn read_back(m: &mut Msp<TcpStream>, shared: &Mutex<Readback>) -> Result<(), msp
 /// firmware allows it. For SITL, or a real vehicle with its propellers off.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Pattern {
-    /// Climb open loop (1.25 g for 1 s, 0.75 g for 1 s), then hover thrust
-    /// and zero rates until stopped.
+    /// Climb to [`HOLD_HEIGHT_M`] and hold it (with `vehicle/state`, as
+    /// betaflight-sim publishes it; hover thrust open loop without), zero
+    /// rates, until stopped.
     Hover,
-    /// The climb of `hover`, then body-rate steps of ±0.5 rad/s, 0.4 s each,
-    /// on roll, pitch and yaw in turn (each axis back where it began), then
-    /// the commands stop: Betaflight's failsafe lands the vehicle.
+    /// The hold of `hover`, then body-rate steps from zero of ±0.5 rad/s
+    /// ([`STEPS`], each followed by [`REST_S`] at zero) on roll, pitch and
+    /// yaw in turn (each axis back where it began), then the commands stop:
+    /// Betaflight's failsafe lands the vehicle.
     RateSteps,
 }
 
 /// Start of the rate steps in a pattern, s after arming.
-pub const STEPS_FROM_S: f64 = 2.5;
-/// Length of one rate step, s.
-pub const STEP_S: f64 = 0.4;
+pub const STEPS_FROM_S: f64 = 3.0;
+/// Height a pattern holds when the vehicle's state is known (SITL), m.
+pub const HOLD_HEIGHT_M: f64 = 2.0;
+/// Zero rates after each step, s.
+pub const REST_S: f64 = 0.4;
 /// Size of the rate steps, rad/s.
 pub const STEP_RADPS: f64 = 0.5;
+/// The rate steps: axis (0 roll, 1 pitch, 2 yaw), sign, length in s. Yaw's
+/// are longer: its authority (the propellers' drag torque) is about 1/15 of
+/// roll's on this airframe, and its loop settles slower.
+pub const STEPS: [(usize, f64, f64); 6] = [
+    (0, 1.0, 0.4),
+    (0, -1.0, 0.4),
+    (1, 1.0, 0.4),
+    (1, -1.0, 0.4),
+    (2, 1.0, 1.0),
+    (2, -1.0, 1.0),
+];
 
 impl Pattern {
-    /// The command `t` s after the firmware armed; `None` once it is over.
-    pub fn command(self, t: f64) -> Option<Command> {
+    /// The command `t` s after the firmware armed, for a vehicle at height
+    /// `z` m climbing at `vz` m/s (`None`: not known, as on a bench with the
+    /// propellers off: hover thrust open loop); `None` once it is over. The
+    /// thrust holds [`HOLD_HEIGHT_M`] with a PD law (about 0.5 s to settle).
+    pub fn command(self, t: f64, height: Option<(f64, f64)>) -> Option<Command> {
         use quad_ilc_core::math::GRAVITY;
-        let (thrust, rates) = match t {
-            t if t < 1.0 => (1.25 * GRAVITY, [0.0; 3]),
-            t if t < 2.0 => (0.75 * GRAVITY, [0.0; 3]),
-            t if self == Pattern::Hover || t < STEPS_FROM_S => (GRAVITY, [0.0; 3]),
-            t => {
-                let k = ((t - STEPS_FROM_S) / STEP_S) as usize;
-                if k >= 6 {
-                    return None;
-                }
-                let mut rates = [0.0; 3];
-                rates[k / 2] = if k % 2 == 0 { STEP_RADPS } else { -STEP_RADPS };
-                (GRAVITY, rates)
-            }
+        let thrust = match height {
+            Some((z, vz)) => (GRAVITY + 16.0 * (HOLD_HEIGHT_M - z) - 8.0 * vz)
+                .clamp(0.5 * GRAVITY, 1.5 * GRAVITY),
+            None => GRAVITY,
         };
+        let mut rates = [0.0; 3];
+        if self == Pattern::RateSteps && t >= STEPS_FROM_S {
+            // Each step from zero rates and back to them for REST_S (a
+            // reversal would measure the firmware's feed-forward kick).
+            let mut from = STEPS_FROM_S;
+            let (axis, sign, _) = STEPS.iter().find(|(_, _, len)| {
+                from += len + REST_S;
+                t < from
+            })?;
+            if t < from - REST_S {
+                rates[*axis] = sign * STEP_RADPS;
+            }
+        }
         Some(Command {
             thrust_mps2: thrust,
             body_rates: rates,
@@ -278,7 +330,13 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
         connect(&bf.msp, Duration::from_secs(30))?,
         Duration::from_secs(2),
     );
-    let (profile, boxes) = configure(&mut link, &bf).context("configuring Betaflight over MSP")?;
+    let throttle = Throttle {
+        thrust_max_mps2: bf.thrust_max_mps2,
+        idle: bf.motor_idle,
+        min_check_us: bf.rc_min_check_us,
+    };
+    let (profile, boxes) =
+        configure(&mut link, &bf, &throttle).context("configuring Betaflight over MSP")?;
     tracing::info!(
         kind = ?profile.kind,
         roll_max_dps = profile.max_dps(ROLL),
@@ -308,11 +366,6 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
                 }
             })?
     };
-    let throttle = Throttle {
-        thrust_max_mps2: bf.thrust_max_mps2,
-        idle: bf.motor_idle,
-        min_check_us: bf.rc_min_check_us,
-    };
     let arm_index = 3 + usize::from(bf.arm_channel);
     let rc = UdpSocket::bind("127.0.0.1:0")?;
     let receiver = ("127.0.0.1", bf.receiver_port);
@@ -322,6 +375,11 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
     let own = pattern
         .map(|_| kit.publisher(topics::COMMAND))
         .transpose()?;
+    // A pattern holds its height when the vehicle's state is published.
+    let states = pattern
+        .map(|_| kit.side_subscriber(topics::VEHICLE_STATE))
+        .transpose()?;
+    let mut height = None::<(f64, f64)>;
     let operator = kit.side_subscriber(topics::OPERATOR)?;
     let mission = kit.side_subscriber(topics::MISSION_STATUS)?;
     let tick = Pacer::new(secs(TICK_S))?;
@@ -331,6 +389,7 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
     let started = Instant::now();
     let mut out = VehicleLink::default();
     let (mut last_cmd, mut arm, mut stale) = (None::<Instant>, pattern.is_some(), false);
+    let mut switch_up = false;
     let (mut armed_at, mut seq) = (None::<Instant>, 0u64);
     if pattern.is_some() {
         tracing::warn!(
@@ -348,7 +407,10 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
         let now = Instant::now();
         while let Some(r) = operator.try_recv()? {
             if OperatorCommand::of(&r) == OperatorCommand::Start && !arm {
-                tracing::warn!("operator start: arming (AUX{} high)", bf.arm_channel);
+                tracing::warn!(
+                    "operator start: arming (AUX{} up once Betaflight allows it)",
+                    bf.arm_channel
+                );
                 arm = true;
             }
         }
@@ -356,6 +418,11 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
             if s.phase() == Phase::Landed && arm {
                 tracing::warn!("the mission landed: disarming (AUX{} low)", bf.arm_channel);
                 arm = false;
+            }
+        }
+        if let Some(states) = &states {
+            while let Some(v) = states.try_recv()? {
+                height = Some((v.position[2], v.velocity[2]));
             }
         }
         if let (Some(p), Some(own)) = (pattern, &own) {
@@ -367,7 +434,7 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
             }
             let cmd = match armed_at {
                 None => Some(Command::default()),
-                Some(at) => p.command(now.duration_since(at).as_secs_f64()),
+                Some(at) => p.command(now.duration_since(at).as_secs_f64(), height),
             };
             if let Some(mut cmd) = cmd {
                 seq += 1;
@@ -384,6 +451,19 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
                 arm = false;
             }
         }
+        // The switch goes up only once Betaflight would arm (no reason to
+        // refuse but the switch itself): a switch already up while it
+        // refuses must be cycled before it arms.
+        if arm && !switch_up {
+            let r = *shared.lock().unwrap_or_else(|e| e.into_inner());
+            if r.last_reply.is_some() && r.status.arming_disabled & !ARM_SWITCH_FLAG == 0 {
+                tracing::info!("Betaflight ready to arm: AUX{} up", bf.arm_channel);
+                switch_up = true;
+            }
+        }
+        if !arm {
+            switch_up = false;
+        }
         while let Some(cmd) = commands.try_recv()? {
             if out.commands_received == 0 {
                 tracing::info!("first controller command: RC frames start");
@@ -394,7 +474,7 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
                 tracing::warn!("commands are back: RC frames resume");
                 stale = false;
             }
-            let f = frame(&profile, &throttle, &cmd, arm_index, arm);
+            let f = frame(&profile, &throttle, &cmd, arm_index, switch_up);
             rc.send_to(&f.encode(), receiver)?;
             out.setpoints_sent += 1;
         }
@@ -422,6 +502,8 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
             }
             let has = |bit: Option<u32>| bit.is_some_and(|b| r.status.modes & b != 0);
             out.header = Header::new(out.header.seq + 1, 0, t, f64::NAN);
+            // Origin: when the firmware answered (attitude and gyro).
+            out.header.origin_mono_ns = r.read_mono_ns;
             out.header.publish_mono_ns = mono_ns();
             out.heartbeats = r.replies;
             out.heartbeat_age_s = r

@@ -13,7 +13,10 @@ pub const SET_MODE_RANGE: u8 = 35;
 pub const FAILSAFE_CONFIG: u8 = 75;
 /// `MSP_SET_FAILSAFE_CONFIG`.
 pub const SET_FAILSAFE_CONFIG: u8 = 76;
-/// `MSP_RAW_IMU`: accelerometer, gyro (2000/2¹⁵ °/s per unit) and magnetometer.
+/// `MSP_SET_RXFAIL_CONFIG`: a channel's behaviour in failsafe stage 1.
+pub const SET_RXFAIL_CONFIG: u8 = 78;
+/// `MSP_RAW_IMU`: accelerometer, gyro (in the sensor's units: 1/16.4 °/s for
+/// SITL and 2000 °/s-range sensors) and magnetometer.
 pub const RAW_IMU: u8 = 102;
 /// `MSP_ATTITUDE`: roll, pitch (0.1°) and heading (°).
 pub const ATTITUDE: u8 = 108;

@@ -1,0 +1,393 @@
+//! Betaflight's own firmware in the loop (issue 20): Betaflight 4.6 SITL,
+//! built by `scripts/betaflight-sitl` (which `scripts/test` runs), flies the
+//! motor-level vehicle `betaflight-sim`; `betaflight-bridge` commands it.
+//!
+//! The firmware's ports are fixed (UDP 9002–9004, TCP 5761), so these tests
+//! take turns, and they run in real time with the machine to themselves.
+//! Each uses its own iceoryx2 prefix and folder, bounds its time and kills
+//! what it started. A missing SITL is a failure, not a skip.
+
+use betaflight::bridge::{REST_S, STEPS, STEP_RADPS};
+use betaflight::msp::{self, Msp, Status};
+use quad_ilc_core::config::ClockMode;
+use quad_ilc_core::msg::{Command as Cmd, VehicleLink, VehicleState};
+use quad_ilc_kit::{topic_options, topics};
+use quad_ilc_test_support as support;
+use quad_ilc_transport::{Message, Subscriber, Topic, Transport};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+use support::{Guard, Signal};
+
+static ONE_SITL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// The SITL binary that `scripts/betaflight-sitl` builds.
+fn sitl() -> PathBuf {
+    let bin = support::bin_dir()
+        .parent()
+        .expect("target folder")
+        .join("tools/betaflight/betaflight_4.6.0_SITL");
+    assert!(
+        bin.is_file(),
+        "{} missing: run scripts/betaflight-sitl (scripts/test does)",
+        bin.display()
+    );
+    bin
+}
+
+/// The launch config of the project with `iterations` instead of its own.
+fn sitl_config(iterations: u32) -> String {
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("launch/betaflight-sitl.toml"),
+    )
+    .unwrap();
+    assert!(
+        text.contains("\niterations = 6\n"),
+        "launch/betaflight-sitl.toml changed"
+    );
+    text.replace(
+        "\niterations = 6\n",
+        &format!("\niterations = {iterations}\n"),
+    )
+}
+
+fn rt_subscriber<T: Message>(t: &Transport, topic: Topic<T>) -> Subscriber<T> {
+    t.subscriber(topic, topic_options(topic, ClockMode::RealTime))
+        .unwrap()
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+/// A `Betaflight status` line of the bridge's log with the ARM mode alone
+/// (the log's fields carry colour codes between name and value).
+fn reported_armed(log: &str) -> bool {
+    log.lines()
+        .any(|l| l.contains("Betaflight status") && l.contains("\"0x1\""))
+}
+
+#[test]
+fn the_mission_flies_through_betaflight_sitl_and_the_learnt_error_falls() {
+    let _turn = ONE_SITL.lock().unwrap_or_else(|e| e.into_inner());
+    let _machine = support::real_time();
+    sitl();
+    let (prefix, dir, cfg) = support::unique_with_config("bfmission", &sitl_config(4));
+    let out = dir.join("out");
+    let mut g = Guard::spawn(&mut support::launch_cmd(&cfg, &out, &prefix));
+    let lines = g.stderr_lines();
+    lines.wait_for("operator keys", Duration::from_secs(60));
+    // Nothing arms without the operator: the mission waits in preflight.
+    std::thread::sleep(Duration::from_secs(8));
+    let early = std::fs::read_to_string(out.join("logs/betaflight-bridge.log")).unwrap();
+    assert!(!early.contains("operator start"), "{early}");
+    assert!(!reported_armed(&early), "armed before the start:\n{early}");
+    let ctl = support::ctl("start", &prefix, 60);
+    assert!(
+        ctl.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ctl.stderr)
+    );
+    let (status, _, _) = g.wait_bounded(Duration::from_secs(300));
+    let rest = lines.rest().join("\n");
+    assert!(status.success(), "{rest}");
+    let s = summary(&out);
+    assert_eq!(s["outcome"], "completed", "{rest}");
+    let phases: Vec<&str> = s["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    for phase in ["takeoff", "entry", "learning", "exit", "land", "landed"] {
+        assert!(phases.contains(&phase), "{phase} missing: {phases:?}");
+    }
+    let norms: Vec<f64> = s["iterations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| {
+            i["coefficient_norms_m"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    eprintln!("largest coefficient norm per iteration through Betaflight SITL, m: {norms:?}");
+    assert!(norms.len() >= 4, "{norms:?}");
+    let (first, last) = (norms[0], *norms.last().unwrap());
+    assert!(
+        last < 0.1 * first && last < 0.05,
+        "the error did not fall: {norms:?}"
+    );
+    let bridge = std::fs::read_to_string(out.join("logs/betaflight-bridge.log")).unwrap();
+    assert!(bridge.contains("operator start: arming"), "{bridge}");
+    assert!(
+        reported_armed(&bridge),
+        "Betaflight never reported armed:\n{bridge}"
+    );
+    assert!(bridge.contains("the mission landed: disarming"), "{bridge}");
+    support::assert_clean(&prefix);
+}
+
+/// SITL, betaflight-sim and betaflight-bridge (on a test pattern) started by
+/// hand, each in its own process group, logging into `dir`.
+struct Bench {
+    prefix: String,
+    dir: PathBuf,
+    procs: Vec<(&'static str, Guard)>,
+}
+
+impl Bench {
+    fn start(tag: &str, pattern: &str) -> Self {
+        let (prefix, dir, cfg) = support::unique_with_config(tag, &sitl_config(4));
+        let log = |name: &str| std::fs::File::create(dir.join(format!("{name}.log"))).unwrap();
+        let firmware_dir = dir.join("betaflight-sitl");
+        std::fs::create_dir_all(&firmware_dir).unwrap();
+        let out = log("betaflight-sitl");
+        let sitl = Guard::start(
+            Command::new(sitl())
+                .args(["127.0.0.1", &prefix])
+                .current_dir(&firmware_dir)
+                .stdout(out.try_clone().unwrap())
+                .stderr(out),
+        );
+        let service = |name: &'static str, extra: &[&str]| {
+            let out = log(name);
+            Guard::start(
+                Command::new(support::bin(name))
+                    .arg("--config")
+                    .arg(&cfg)
+                    .args(["--prefix", &prefix, "--clock", "real-time"])
+                    .args(extra)
+                    .stdout(out.try_clone().unwrap())
+                    .stderr(out),
+            )
+        };
+        let sim = service("betaflight-sim", &[]);
+        let bridge = service("betaflight-bridge", &["--test-pattern", pattern]);
+        Bench {
+            prefix,
+            dir,
+            procs: vec![("sitl", sitl), ("sim", sim), ("bridge", bridge)],
+        }
+    }
+
+    fn log(&self, name: &str) -> String {
+        std::fs::read_to_string(self.dir.join(format!("{name}.log"))).unwrap_or_default()
+    }
+
+    fn logs(&self) -> String {
+        ["betaflight-bridge", "betaflight-sim"]
+            .map(|n| format!("--- {n}:\n{}", self.log(n)))
+            .join("\n")
+    }
+}
+
+impl Drop for Bench {
+    fn drop(&mut self) {
+        self.procs.clear();
+        let left = support::wait_no_processes(&self.prefix, Duration::from_secs(5));
+        assert!(left.is_empty() || std::thread::panicking(), "{left:?}");
+    }
+}
+
+#[test]
+fn a_commanded_rate_step_is_the_rate_the_firmware_flies() {
+    let _turn = ONE_SITL.lock().unwrap_or_else(|e| e.into_inner());
+    let _machine = support::real_time();
+    let bench = Bench::start("bfrates", "rate-steps");
+    let t = Transport::new("rate-test", &bench.prefix).unwrap();
+    let commands = rt_subscriber(&t, topics::COMMAND);
+    let states = rt_subscriber(&t, topics::VEHICLE_STATE);
+    let links = rt_subscriber(&t, topics::LINK);
+    let (mut cmds, mut truth, mut gyro) = (
+        Vec::<Cmd>::new(),
+        Vec::<VehicleState>::new(),
+        Vec::<VehicleLink>::new(),
+    );
+    let end = Instant::now() + Duration::from_secs(90);
+    let mut last_cmd = Instant::now();
+    while Instant::now() < end {
+        let mut any = false;
+        while let Some(c) = commands.try_recv().unwrap() {
+            cmds.push(c);
+            last_cmd = Instant::now();
+            any = true;
+        }
+        while let Some(s) = states.try_recv().unwrap() {
+            truth.push(s);
+            any = true;
+        }
+        while let Some(l) = links.try_recv().unwrap() {
+            gyro.push(l);
+            any = true;
+        }
+        // The pattern is over once its commands have stopped for a while.
+        let stepped = cmds.iter().any(|c| c.body_rates != [0.0; 3]);
+        if stepped && last_cmd.elapsed() > Duration::from_millis(500) {
+            break;
+        }
+        if !any {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    // Each step's last 150 ms (300 ms for yaw's longer steps).
+    let mut checked = 0;
+    // The steps' ends from the pattern's table, counted from the first
+    // command of the first step (commands may be dropped by this reader).
+    let first = cmds
+        .iter()
+        .find(|c| c.body_rates != [0.0; 3])
+        .unwrap_or_else(|| panic!("no rate step commanded:\n{}", bench.logs()))
+        .header
+        .publish_mono_ns;
+    let mut at = first as f64;
+    let steps: Vec<(u64, usize, f64)> = STEPS
+        .iter()
+        .map(|(axis, sign, len)| {
+            let end = at + len * 1e9;
+            at = end + REST_S * 1e9;
+            (end as u64, *axis, sign * STEP_RADPS)
+        })
+        .collect();
+    assert_eq!(steps.len(), 6, "six rate steps expected:\n{}", bench.logs());
+    for (end, axis, want) in steps {
+        let settled: u64 = if axis == 2 { 300_000_000 } else { 150_000_000 };
+        let window = end - settled..end;
+        let in_window = |ns: u64| window.contains(&ns);
+        let actual: Vec<f64> = truth
+            .iter()
+            .filter(|s| in_window(s.header.publish_mono_ns))
+            .map(|s| s.body_rates[axis])
+            .collect();
+        assert!(!actual.is_empty(), "no vehicle state in the step");
+        let low = truth
+            .iter()
+            .filter(|s| in_window(s.header.publish_mono_ns))
+            .map(|s| s.position[2])
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            low > 0.3,
+            "the open-loop climb came down to {low} m by this step"
+        );
+        let mean = actual.iter().sum::<f64>() / actual.len() as f64;
+        let firmware: Vec<f64> = gyro
+            .iter()
+            .filter(|l| in_window(l.header.origin_mono_ns))
+            .map(|l| l.body_rates[axis])
+            .collect();
+        eprintln!(
+            "axis {axis}: commanded {want:+.3} rad/s, vehicle {mean:+.3}, firmware gyro over MSP {firmware:+.3?}"
+        );
+        // The rate the firmware's loop flies once it has settled: within 10 %
+        // on roll and pitch after 0.25 s; within 25 % on yaw after 0.7 s (its
+        // authority is about 1/15 of roll's and its loop, under this tune,
+        // is still closing in). MSP's gyro: the same, plus its 1/16.4 °/s
+        // steps and 1 °/s of slack for a reading between two samples.
+        let tolerance = if axis == 2 { 0.25 } else { 0.10 } * want.abs();
+        assert!(
+            (mean - want).abs() < tolerance,
+            "axis {axis}: {mean} for {want}"
+        );
+        for g in &firmware {
+            assert!(
+                (g - want).abs() < tolerance + 1f64.to_radians(),
+                "axis {axis}: firmware gyro {g} for {want}"
+            );
+        }
+        checked += firmware.len();
+    }
+    assert!(
+        checked > 0,
+        "no MSP read-back during the steps:\n{}",
+        bench.logs()
+    );
+}
+
+#[test]
+fn killing_the_bridge_in_the_air_ends_in_betaflights_failsafe_and_a_landing() {
+    let _turn = ONE_SITL.lock().unwrap_or_else(|e| e.into_inner());
+    let _machine = support::real_time();
+    let bench = Bench::start("bffailsafe", "hover");
+    let t = Transport::new("failsafe-test", &bench.prefix).unwrap();
+    let states = rt_subscriber(&t, topics::VEHICLE_STATE);
+    let mut last = None::<VehicleState>;
+    let mut next = |limit: Duration, until: &dyn Fn(&VehicleState) -> bool| -> VehicleState {
+        let end = Instant::now() + limit;
+        loop {
+            while let Some(s) = states.try_recv().unwrap() {
+                last = Some(s);
+                if until(&s) {
+                    return s;
+                }
+            }
+            assert!(Instant::now() < end, "not within {limit:?}; last {last:?}");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    };
+    // Airborne, well above the floor.
+    next(Duration::from_secs(60), &|s| s.position[2] > 1.5);
+    let bridge = bench
+        .procs
+        .iter()
+        .position(|(n, _)| *n == "bridge")
+        .unwrap();
+    bench.procs[bridge].1.signal(Signal::SIGKILL);
+    let killed = Instant::now();
+    // The receiver declares signal loss; the firmware's failsafe follows.
+    next(Duration::from_secs(2), &|s| s.failsafe == 1);
+    let lost_after = killed.elapsed();
+    // Ask the firmware itself (the bridge's MSP connection died with it).
+    let stream = (0..50)
+        .find_map(|_| {
+            std::thread::sleep(Duration::from_millis(100));
+            TcpStream::connect(("127.0.0.1", betaflight::sitl::MSP_PORT)).ok()
+        })
+        .expect("the SITL's MSP port");
+    stream
+        .set_read_timeout(Some(Duration::from_millis(20)))
+        .unwrap();
+    let mut m = Msp::new(stream, Duration::from_secs(2));
+    let boxes = m.request(msp::BOXIDS, &[]).unwrap();
+    let bit = |id: u8| 1u32 << boxes.iter().position(|b| *b == id).expect("box");
+    let (failsafe, angle) = (
+        bit(betaflight::bridge::BOX_FAILSAFE),
+        bit(betaflight::bridge::BOX_ANGLE),
+    );
+    let end = Instant::now() + Duration::from_secs(5);
+    let modes = loop {
+        let s = Status::parse(&m.request(msp::STATUS_EX, &[]).unwrap()).unwrap();
+        if s.modes & failsafe != 0 && s.modes & angle != 0 {
+            break s.modes;
+        }
+        assert!(
+            Instant::now() < end,
+            "no FAILSAFE + ANGLE: modes {:#x}",
+            s.modes
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let in_failsafe = killed.elapsed();
+    // The motors: the failsafe landing's throttle, 0.9 g, a slow descent.
+    let descending = next(Duration::from_secs(5), &|s| s.velocity[2] < -0.05);
+    let landed = next(Duration::from_secs(40), &|s| s.position[2] <= 0.0);
+    let q = landed.attitude;
+    let up = 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]);
+    eprintln!(
+        "bridge killed: receiver lost after {lost_after:?}, FAILSAFE + ANGLE (modes {modes:#x}) by {in_failsafe:?}, \
+         descending at {:.2} m/s with thrust {:.2} m/s², landed after {:?} (body z up {up:.3})",
+        descending.velocity[2],
+        descending.thrust_mps2,
+        killed.elapsed()
+    );
+    assert!(up > 0.9, "landed tilted: {q:?}");
+    assert!(
+        (7.5..10.5).contains(&descending.thrust_mps2),
+        "failsafe thrust {}",
+        descending.thrust_mps2
+    );
+}
