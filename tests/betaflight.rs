@@ -391,3 +391,30 @@ fn killing_the_bridge_in_the_air_ends_in_betaflights_failsafe_and_a_landing() {
         descending.thrust_mps2
     );
 }
+
+#[test]
+fn a_missing_firmware_is_one_line_before_any_service_starts() {
+    let _machine = support::lockstep();
+    let (prefix, dir, cfg) = support::unique_with_config(
+        "bfmissing",
+        &sitl_config(4).replace(
+            "\nsitl = true\n",
+            "\nsitl = true\nsitl_binary = \"/nonexistent/betaflight_SITL\"\n",
+        ),
+    );
+    let out = dir.join("out");
+    let mut g = Guard::spawn(&mut support::launch_cmd(&cfg, &out, &prefix));
+    let (status, _, stderr) = g.wait_bounded(Duration::from_secs(60));
+    assert!(!status.success(), "{stderr}");
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.contains("error")).collect();
+    assert_eq!(errors.len(), 1, "{stderr}");
+    assert!(
+        errors[0].contains("Betaflight SITL not found at /nonexistent/betaflight_SITL"),
+        "{stderr}"
+    );
+    assert!(
+        !out.join("logs/controller.log").exists(),
+        "a service started"
+    );
+    support::assert_clean(&prefix);
+}

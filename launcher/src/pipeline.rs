@@ -11,6 +11,7 @@
 
 use crate::config::clock_name;
 use crate::supervisor::{find_binary, ChildSpec, Supervisor};
+use anyhow::Context;
 use iceoryx2::prelude::{ipc, Node, ServiceName};
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use iceoryx2::service::port_factory::PortFactory as _;
@@ -123,6 +124,9 @@ impl PipelineSpec<'_> {
             "Betaflight SITL not found at {} (build it with scripts/betaflight-sitl, or set betaflight.sitl_binary)",
             firmware.display()
         );
+        // It runs in its own folder: a relative path would not hold there.
+        let firmware = std::fs::canonicalize(&firmware)
+            .with_context(|| format!("Betaflight SITL {}", firmware.display()))?;
         // Argument 1 is the address it sends its motor outputs to; the
         // prefix after it (ignored by the firmware) names the run's process.
         let mut argv = vec!["127.0.0.1".to_string(), self.prefix.clone()];
@@ -136,17 +140,16 @@ impl PipelineSpec<'_> {
             }
             None => firmware,
         };
-        let program = match which("setpriv") {
-            // It dies with the launcher, as the services do.
-            Some(setpriv) => {
-                let mut a = vec!["--pdeathsig".into(), "TERM".into(), "--".into()];
-                a.push(firmware.display().to_string());
-                a.append(&mut argv);
-                argv = a;
-                setpriv
-            }
-            None => firmware,
-        };
+        // It dies with the launcher, as the services do (it holds fixed
+        // ports: a firmware left behind would be the next run's).
+        let setpriv = which("setpriv").context(
+            "setpriv (util-linux) not found on PATH: the launcher needs it so that Betaflight SITL dies with it",
+        )?;
+        let mut a = vec!["--pdeathsig".into(), "TERM".into(), "--".into()];
+        a.push(firmware.display().to_string());
+        a.append(&mut argv);
+        argv = a;
+        let program = setpriv;
         let mut sitl = ChildSpec::new(
             SITL_FIRMWARE,
             program,

@@ -406,6 +406,52 @@ pub struct Config {
 }
 
 impl Config {
+    /// A Betaflight SITL run needs the bridge as its vehicle, real time, the
+    /// full plant with the propeller model (the motor-level vehicle is made
+    /// of it) and a throttle calibration equal to the simulated motors'.
+    fn check_betaflight_sitl(&self) -> Result<(), ConfigError> {
+        let invalid = |key: &str, reason: String| {
+            Err(ConfigError::Invalid {
+                key: key.into(),
+                reason,
+            })
+        };
+        if self.launch.vehicle != "betaflight-bridge" {
+            return invalid(
+                "launch.vehicle",
+                format!(
+                    "must be \"betaflight-bridge\" with betaflight.sitl (got {:?})",
+                    self.launch.vehicle
+                ),
+            );
+        }
+        if self.launch.clock != ClockMode::RealTime {
+            return invalid(
+                "launch.clock",
+                "must be \"real-time\" with betaflight.sitl (the firmware keeps the wall clock)"
+                    .into(),
+            );
+        }
+        if self.plant.model != crate::dynamics::PlantModel::Full
+            || self.plant.rotor_slew_per_s <= 0.0
+        {
+            return invalid(
+                "plant.rotor_slew_per_s",
+                "betaflight.sitl needs the full plant with the propeller model (e.g. profile = \"paper\")".into(),
+            );
+        }
+        if self.betaflight.thrust_max_mps2 != self.plant.thrust_max_mps2 {
+            return invalid(
+                "betaflight.thrust_max_mps2",
+                format!(
+                    "must equal plant.thrust_max_mps2 ({}) with betaflight.sitl: the simulated motors are the calibration",
+                    self.plant.thrust_max_mps2
+                ),
+            );
+        }
+        Ok(())
+    }
+
     /// The nominal path p* stays inside the flight volume `[safety]
     /// volume_min_m`–`volume_max_m` (checked at 2000 points of a period): a
     /// maneuver the vehicle would have to fly outside it is refused here,
@@ -522,6 +568,9 @@ impl Config {
         self.mavlink.validate()?;
         self.betaflight.validate()?;
         self.rotors.validate()?;
+        if self.betaflight.sitl {
+            self.check_betaflight_sitl()?;
+        }
         self.natnet.validate()?;
         self.mission.validate()?;
         self.scheduling.validate()?;
@@ -656,6 +705,53 @@ mod tests {
             "{e}"
         );
         assert!(!e.contains('\n'), "{e}");
+    }
+
+    #[test]
+    fn a_betaflight_sitl_run_is_checked_for_what_it_needs() {
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../launch/betaflight-sitl.toml"
+        ))
+        .unwrap();
+        let ok = Config::from_toml(&text, "bf.toml").unwrap();
+        assert!(ok.betaflight.sitl && ok.betaflight.pids.len() == 3);
+        for (from, to, key) in [
+            (
+                "vehicle = \"betaflight-bridge\"",
+                "vehicle = \"plant-sim\"",
+                "launch.vehicle",
+            ),
+            (
+                "clock = \"real-time\"",
+                "clock = \"lockstep\"",
+                "launch.clock",
+            ),
+            (
+                "profile = \"paper\"",
+                "profile = \"ideal\"",
+                "plant.rotor_slew_per_s",
+            ),
+            (
+                "thrust_max_mps2 = 18.5",
+                "thrust_max_mps2 = 19.0",
+                "betaflight.thrust_max_mps2",
+            ),
+        ] {
+            assert!(text.contains(from), "{from}");
+            let e = Config::from_toml(&text.replace(from, to), "bf.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{to}: {e}");
+        }
+        let e = Config::from_toml(
+            "[betaflight]
+pids = [[1, 2, 3]]
+",
+            "p.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("betaflight.pids"), "{e}");
     }
 
     #[test]

@@ -201,7 +201,9 @@ fn configure(
     fs[7] = 0; // AUTO-LAND
     m.request(msp::SET_FAILSAFE_CONFIG, &fs[..8])?;
     // Stage 1 holds the throttle (Betaflight's default drops it to idle).
-    m.request(msp::SET_RXFAIL_CONFIG, &[2, 1, 0xdc, 0x05])?;
+    // RX-fail channels count in Betaflight's own order: roll, pitch, yaw,
+    // throttle (its channel map puts the receiver's AETR there).
+    m.request(msp::SET_RXFAIL_CONFIG, &[3, 1, 0xdc, 0x05])?;
     tracing::info!(
         landing_throttle_us = landing,
         "Betaflight failsafe: stage 1 holds the sticks' last throttle for {} s, then AUTO-LAND",
@@ -224,7 +226,10 @@ fn read_back(m: &mut Msp<TcpStream>, shared: &Mutex<Readback>) -> Result<(), msp
     let att = m.request(msp::ATTITUDE, &[])?;
     let imu = m.request(msp::RAW_IMU, &[])?;
     let read_mono_ns = mono_ns();
-    if att.len() < 6 || imu.len() < 12 {
+    if att.len() < 6 {
+        return Err(msp::MspError::Short(msp::ATTITUDE, att.len(), 6));
+    }
+    if imu.len() < 12 {
         return Err(msp::MspError::Short(msp::RAW_IMU, imu.len(), 12));
     }
     let q = attitude(i16_at(&att, 0), i16_at(&att, 2), i16_at(&att, 4));
@@ -465,6 +470,15 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
             switch_up = false;
         }
         while let Some(cmd) = commands.try_recv()? {
+            if !cmd.is_finite() {
+                // Never a stick position: a bad command is no command, and
+                // staleness (then the failsafe) follows if no good one comes.
+                tracing::warn!(
+                    tick = cmd.header.tick,
+                    "rejected a command with non-finite values"
+                );
+                continue;
+            }
             if out.commands_received == 0 {
                 tracing::info!("first controller command: RC frames start");
             }

@@ -28,6 +28,10 @@ use quad_ilc_transport::{mono_ns, Pacer};
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
+/// Longest gap between the firmware's motor packets before the simulated
+/// ESCs stop the motors (the firmware sends one per sensor packet, 1 ms).
+pub const MOTOR_TIMEOUT: Duration = Duration::from_millis(50);
+
 /// Pressure of the standard atmosphere at `altitude_m` above sea level, Pa.
 pub fn pressure_pa(altitude_m: f64) -> f64 {
     101_325.0 * (1.0 - 2.25577e-5 * altitude_m).powf(5.25588)
@@ -157,6 +161,7 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
     let mut published = u64::MAX;
     let mut outputs = [0.0; 4];
     let (mut motor_packets, mut missed) = (0u64, 0u64);
+    let mut last_motor = Instant::now();
     loop {
         let wake = waiter.wait(Duration::from_secs(1))?;
         if wake.shutdown() {
@@ -174,6 +179,7 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
                 }
                 outputs = m;
                 motor_packets += 1;
+                last_motor = Instant::now();
             }
         }
         let now = Instant::now();
@@ -195,6 +201,16 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
                 firmware.send_to(&frame.encode(), ("127.0.0.1", RC_PORT))?;
                 last_failsafe_frame = Some(now);
             }
+        }
+        // An ESC stops its motor when its signal stops (the firmware stalled
+        // or died): no motor packet for MOTOR_TIMEOUT, motors off.
+        if motor_packets > 0 && now.duration_since(last_motor) > MOTOR_TIMEOUT {
+            if outputs != [0.0; 4] {
+                tracing::warn!(
+                    "no motor outputs from the firmware for {MOTOR_TIMEOUT:?}: motors stopped"
+                );
+            }
+            outputs = [0.0; 4];
         }
         plant.apply_motors(outputs);
         if n / per_tick != published {
