@@ -1,7 +1,9 @@
 //! Configuration of the real-hardware processes: the PX4 offboard bridge
-//! (`[mavlink]`, read by `mavlink-bridge`) and the OptiTrack NatNet source of
-//! `mocap-feed` (`[natnet]`). Neither is used by a simulated run; both have
-//! defaults, so a simulation config never mentions them.
+//! (`[mavlink]`, read by `mavlink-bridge`), the Betaflight bridge and its SITL
+//! (`[betaflight]`, read by `betaflight-bridge`, `betaflight-sim` and the
+//! launcher) and the OptiTrack NatNet source of `mocap-feed` (`[natnet]`).
+//! None is used by a plant-sim run; all have defaults, so a simulation
+//! config never mentions them.
 //!
 //! Frames (see `docs/hardware.md`): the project's world frame is right-handed
 //! with z up (ENU-like), its body frame is FLU (x forward, y left, z along the
