@@ -82,6 +82,10 @@ impl Receiver {
 
     /// A frame from the bridge arrived at `now`: what to send the firmware.
     pub fn on_frame(&mut self, frame: RcPacket, now: Instant) -> RcPacket {
+        if self.frames == 0 {
+            tracing::info!("receiver: first RC frame {:?}", frame.channels);
+        }
+        self.frames += 1;
         if self.lost {
             tracing::warn!("receiver: frames are back; failsafe switch released");
         }
@@ -185,10 +189,6 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
         let now = Instant::now();
         while let Ok(len) = radio.recv(&mut buf) {
             if let Some(frame) = RcPacket::decode(&buf[..len]) {
-                if receiver.frames == 0 {
-                    tracing::info!("receiver: first RC frame {:?}", frame.channels);
-                }
-                receiver.frames += 1;
                 let out = receiver.on_frame(frame, now);
                 firmware.send_to(&out.encode(), ("127.0.0.1", RC_PORT))?;
             }
