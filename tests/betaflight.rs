@@ -133,20 +133,123 @@ fn the_mission_flies_through_betaflight_sitl_and_the_learnt_error_falls() {
     support::assert_clean(&prefix);
 }
 
+/// How the bench's bridge reaches the firmware.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Wiring {
+    /// MSP over TCP, RC over UDP through betaflight-sim's receiver.
+    TcpUdp,
+    /// MSP RC on the MSP link, over TCP: the firmware's own MSP receiver.
+    TcpMsp,
+    /// MSP and MSP RC over a serial port: a pseudo-terminal whose other end
+    /// this test forwards to the SITL's TCP port, as a flight controller's
+    /// USB port would carry them.
+    SerialMsp,
+}
+
+/// The pseudo-terminal of [`Wiring::SerialMsp`] and its forwarding threads.
+struct SerialCable {
+    _device: serialport::TTYPort,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl SerialCable {
+    /// A pty (the bridge opens `path()`) forwarded to the SITL's MSP port,
+    /// connected once the firmware listens.
+    fn new() -> (Self, String) {
+        use serialport::SerialPort;
+        use std::io::{Read, Write};
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let (mut master, device) = serialport::TTYPort::pair().expect("a pty pair");
+        let path = device.name().expect("the pty's name");
+        master.set_timeout(Duration::from_millis(20)).unwrap();
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let (stop_a, stop_b) = (stop.clone(), stop.clone());
+        let (tx, rx) = std::sync::mpsc::channel::<TcpStream>();
+        let mut master_b = master.try_clone_native().unwrap();
+        let to_fc = std::thread::spawn(move || {
+            let end = Instant::now() + Duration::from_secs(60);
+            let tcp = loop {
+                if let Ok(s) = TcpStream::connect(("127.0.0.1", betaflight::sitl::MSP_PORT)) {
+                    break s;
+                }
+                if stop_a.load(Ordering::Relaxed) || Instant::now() > end {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            };
+            tcp.set_read_timeout(Some(Duration::from_millis(20)))
+                .unwrap();
+            tx.send(tcp.try_clone().unwrap()).unwrap();
+            let mut tcp = tcp;
+            let mut buf = [0u8; 512];
+            while !stop_a.load(Ordering::Relaxed) {
+                if let Ok(n) = master.read(&mut buf) {
+                    if n > 0 && tcp.write_all(&buf[..n]).is_err() {
+                        return;
+                    }
+                }
+            }
+        });
+        let from_fc = std::thread::spawn(move || {
+            let Ok(mut tcp) = rx.recv() else { return };
+            let mut buf = [0u8; 512];
+            while !stop_b.load(Ordering::Relaxed) {
+                match tcp.read(&mut buf) {
+                    Ok(0) => return,
+                    Ok(n) => {
+                        if master_b.write_all(&buf[..n]).is_err() {
+                            return;
+                        }
+                    }
+                    Err(_) => {}
+                }
+            }
+        });
+        (
+            Self {
+                _device: device,
+                stop,
+                threads: vec![to_fc, from_fc],
+            },
+            path,
+        )
+    }
+}
+
+impl Drop for SerialCable {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
 /// SITL, betaflight-sim and betaflight-bridge (on a test pattern) started by
 /// hand, each in its own process group, logging into `dir`.
 struct Bench {
     prefix: String,
     dir: PathBuf,
     procs: Vec<(&'static str, Guard)>,
+    _cable: Option<SerialCable>,
 }
 
 impl Bench {
-    fn start(tag: &str, pattern: &str) -> Self {
-        let (prefix, dir, cfg) = support::unique_with_config(tag, &sitl_config(4));
+    fn start(tag: &str, pattern: &str, wiring: Wiring) -> Self {
+        let (cable, msp) = match wiring {
+            Wiring::SerialMsp => {
+                let (c, path) = SerialCable::new();
+                (Some(c), format!("msp = \"serial:{path}\"\nrc = \"msp\"\n"))
+            }
+            Wiring::TcpMsp => (None, "rc = \"msp\"\n".to_string()),
+            Wiring::TcpUdp => (None, String::new()),
+        };
+        let text = sitl_config(4).replace("[betaflight]\n", &format!("[betaflight]\n{msp}"));
+        let (prefix, dir, cfg) = support::unique_with_config(tag, &text);
         let log = |name: &str| std::fs::File::create(dir.join(format!("{name}.log"))).unwrap();
         let firmware_dir = dir.join("betaflight-sitl");
-        std::fs::create_dir_all(&firmware_dir).unwrap();
+        quad_ilc_launcher::pipeline::seed_sitl_settings(&sitl(), &firmware_dir).unwrap();
         let out = log("betaflight-sitl");
         let sitl = Guard::start(
             Command::new(sitl())
@@ -173,6 +276,7 @@ impl Bench {
             prefix,
             dir,
             procs: vec![("sitl", sitl), ("sim", sim), ("bridge", bridge)],
+            _cable: cable,
         }
     }
 
@@ -195,11 +299,39 @@ impl Drop for Bench {
     }
 }
 
+/// The rate mapping against the firmware: RC at the controller's 200 Hz.
+/// The rate the firmware's loop flies once it has settled: within 10 % on
+/// roll and pitch after 0.25 s; within 25 % on yaw after 0.7 s (its
+/// authority is about 1/15 of roll's and its loop, under this tune, is
+/// still closing in).
 #[test]
 fn a_commanded_rate_step_is_the_rate_the_firmware_flies() {
+    rate_steps(Wiring::TcpUdp, 0.10, 0.25);
+}
+
+/// Through the wiring of a flight controller on USB: MSP and MSP RC on one
+/// serial port (a pseudo-terminal forwarded to the SITL), the firmware's own
+/// MSP receiver. MSP RC comes at 50 Hz (`msp_rc_rate_hz`): the firmware's
+/// feed-forward, fed a 4× coarser stick, kicks harder (0.77 rad/s for 0.5)
+/// and its I term takes longer to recover (0.44–0.48 rad/s after 0.25 s on
+/// pitch): roll and pitch within 15 %.
+#[test]
+fn the_rate_steps_fly_over_a_serial_msp_link_with_msp_rc() {
+    rate_steps(Wiring::SerialMsp, 0.15, 0.25);
+}
+
+fn rate_steps(wiring: Wiring, roll_pitch: f64, yaw: f64) {
     let _turn = ONE_SITL.lock().unwrap_or_else(|e| e.into_inner());
     let _machine = support::real_time();
-    let bench = Bench::start("bfrates", "rate-steps");
+    let bench = Bench::start(
+        if wiring == Wiring::SerialMsp {
+            "bfserial"
+        } else {
+            "bfrates"
+        },
+        "rate-steps",
+        wiring,
+    );
     let t = Transport::new("rate-test", &bench.prefix).unwrap();
     let commands = rt_subscriber(&t, topics::COMMAND);
     let states = rt_subscriber(&t, topics::VEHICLE_STATE);
@@ -281,14 +413,13 @@ fn a_commanded_rate_step_is_the_rate_the_firmware_flies() {
             .map(|l| l.body_rates[axis])
             .collect();
         eprintln!(
-            "axis {axis}: commanded {want:+.3} rad/s, vehicle {mean:+.3}, firmware gyro over MSP {firmware:+.3?}"
+            "{wiring:?} axis {axis}: commanded {want:+.3} rad/s, vehicle {mean:+.3}, firmware gyro over MSP {firmware:+.3?}"
         );
-        // The rate the firmware's loop flies once it has settled: within 10 %
-        // on roll and pitch after 0.25 s; within 25 % on yaw after 0.7 s (its
-        // authority is about 1/15 of roll's and its loop, under this tune,
-        // is still closing in). MSP's gyro: the same, plus its 1/16.4 °/s
-        // steps and 1 °/s of slack for a reading between two samples.
-        let tolerance = if axis == 2 { 0.25 } else { 0.10 } * want.abs();
+        // The rate the firmware's loop flies once it has settled (roll and
+        // pitch after 0.25 s, yaw after 0.7 s). MSP's gyro: the same, plus
+        // its 1/16.4 °/s steps and 1 °/s of slack for a reading between two
+        // samples.
+        let tolerance = if axis == 2 { yaw } else { roll_pitch } * want.abs();
         assert!(
             (mean - want).abs() < tolerance,
             "axis {axis}: {mean} for {want}"
@@ -308,11 +439,30 @@ fn a_commanded_rate_step_is_the_rate_the_firmware_flies() {
     );
 }
 
+/// RC over UDP through the simulated receiver, which raises the FAILSAFE switch.
 #[test]
 fn killing_the_bridge_in_the_air_ends_in_betaflights_failsafe_and_a_landing() {
+    kill_the_bridge_in_the_air(Wiring::TcpUdp);
+}
+
+/// MSP RC: Betaflight's own receiver declares the signal lost.
+#[test]
+fn killing_the_bridge_flying_on_msp_rc_ends_in_betaflights_own_rx_loss_failsafe() {
+    kill_the_bridge_in_the_air(Wiring::TcpMsp);
+}
+
+fn kill_the_bridge_in_the_air(wiring: Wiring) {
     let _turn = ONE_SITL.lock().unwrap_or_else(|e| e.into_inner());
     let _machine = support::real_time();
-    let bench = Bench::start("bffailsafe", "hover");
+    let bench = Bench::start(
+        if wiring == Wiring::TcpUdp {
+            "bffailsafe"
+        } else {
+            "bfmsprc"
+        },
+        "hover",
+        wiring,
+    );
     let t = Transport::new("failsafe-test", &bench.prefix).unwrap();
     let states = rt_subscriber(&t, topics::VEHICLE_STATE);
     let mut last = None::<VehicleState>;
@@ -329,8 +479,11 @@ fn killing_the_bridge_in_the_air_ends_in_betaflights_failsafe_and_a_landing() {
             std::thread::sleep(Duration::from_millis(2));
         }
     };
-    // Airborne, well above the floor.
-    next(Duration::from_secs(60), &|s| s.position[2] > 1.5);
+    // Holding its height, well above the floor (stage 1 of an RX loss
+    // holds the last throttle: the hover's).
+    next(Duration::from_secs(60), &|s| {
+        s.position[2] > 1.8 && s.velocity[2].abs() < 0.1
+    });
     let bridge = bench
         .procs
         .iter()
@@ -338,9 +491,12 @@ fn killing_the_bridge_in_the_air_ends_in_betaflights_failsafe_and_a_landing() {
         .unwrap();
     bench.procs[bridge].1.signal(Signal::SIGKILL);
     let killed = Instant::now();
-    // The receiver declares signal loss; the firmware's failsafe follows.
-    next(Duration::from_secs(2), &|s| s.failsafe == 1);
-    let lost_after = killed.elapsed();
+    // The simulated receiver declares signal loss; the firmware's failsafe
+    // follows. (With MSP RC the firmware itself declares it.)
+    if wiring == Wiring::TcpUdp {
+        next(Duration::from_secs(2), &|s| s.failsafe == 1);
+    }
+    let lost_after = (wiring == Wiring::TcpUdp).then(|| killed.elapsed());
     // Ask the firmware itself (the bridge's MSP connection died with it).
     let stream = (0..50)
         .find_map(|_| {
@@ -372,13 +528,15 @@ fn killing_the_bridge_in_the_air_ends_in_betaflights_failsafe_and_a_landing() {
         std::thread::sleep(Duration::from_millis(50));
     };
     let in_failsafe = killed.elapsed();
-    // The motors: the failsafe landing's throttle, 0.9 g, a slow descent.
+    // The motors from here on: the failsafe landing's throttle, 0.9 g, a
+    // slow descent.
+    while states.try_recv().unwrap().is_some() {}
     let descending = next(Duration::from_secs(5), &|s| s.velocity[2] < -0.05);
     let landed = next(Duration::from_secs(40), &|s| s.position[2] <= 0.0);
     let q = landed.attitude;
     let up = 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]);
     eprintln!(
-        "bridge killed: receiver lost after {lost_after:?}, FAILSAFE + ANGLE (modes {modes:#x}) by {in_failsafe:?}, \
+        "{wiring:?}: bridge killed: simulated receiver lost after {lost_after:?}, FAILSAFE + ANGLE (modes {modes:#x}) by {in_failsafe:?}, \
          descending at {:.2} m/s with thrust {:.2} m/s², landed after {:?} (body z up {up:.3})",
         descending.velocity[2],
         descending.thrust_mps2,

@@ -127,6 +127,8 @@ impl PipelineSpec<'_> {
         // It runs in its own folder: a relative path would not hold there.
         let firmware = std::fs::canonicalize(&firmware)
             .with_context(|| format!("Betaflight SITL {}", firmware.display()))?;
+        let folder = out.join(SITL_FIRMWARE);
+        seed_sitl_settings(&firmware, &folder)?;
         // Argument 1 is the address it sends its motor outputs to; the
         // prefix after it (ignored by the firmware) names the run's process.
         let mut argv = vec!["127.0.0.1".to_string(), self.prefix.clone()];
@@ -156,7 +158,7 @@ impl PipelineSpec<'_> {
             argv,
             self.logs.join(format!("{SITL_FIRMWARE}.log")),
         );
-        sitl.cwd = Some(out.join(SITL_FIRMWARE));
+        sitl.cwd = Some(folder);
         let sim = ChildSpec::new(
             SITL_SIM,
             find_binary(SITL_SIM)?,
@@ -345,4 +347,20 @@ impl Probe {
         }
         out
     }
+}
+
+/// Starts a SITL run from the project's firmware settings: the
+/// `eeprom.bin` beside the binary (`scripts/betaflight-sitl` makes it:
+/// Betaflight's defaults with `serial_update_rate_hz = 1000`) is copied into
+/// the run's firmware folder unless one is there already; without it the
+/// firmware starts from its own defaults.
+pub fn seed_sitl_settings(firmware: &Path, folder: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(folder).with_context(|| format!("{}", folder.display()))?;
+    let template = firmware.with_file_name("eeprom.bin");
+    let target = folder.join("eeprom.bin");
+    if template.is_file() && !target.exists() {
+        std::fs::copy(&template, &target)
+            .with_context(|| format!("copying {} to {}", template.display(), target.display()))?;
+    }
+    Ok(())
 }

@@ -6,7 +6,7 @@
 
 use crate::control::ControllerConfig;
 use crate::dynamics::{PlantConfig, PlantModel};
-use crate::hardware::{BetaflightConfig, MavlinkConfig, NatNetConfig};
+use crate::hardware::{BetaflightConfig, MavlinkConfig, NatNetConfig, RcLink};
 use crate::learning::{LearningConfig, Level, SafetyConfig, Schedule};
 use crate::maneuver::{Maneuver, ManeuverParams};
 use crate::mission::MissionConfig;
@@ -440,6 +440,20 @@ impl Config {
                 "betaflight.sitl needs the full plant with the propeller model (e.g. profile = \"paper\")".into(),
             );
         }
+        if self.betaflight.rc == RcLink::Crsf {
+            return invalid(
+                "betaflight.rc",
+                "must be \"udp\" or \"msp\" with betaflight.sitl (the SITL has no serial receiver)"
+                    .into(),
+            );
+        }
+        if self.betaflight.publish_state {
+            return invalid(
+                "betaflight.publish_state",
+                "must be false with betaflight.sitl (betaflight-sim publishes the vehicle's state)"
+                    .into(),
+            );
+        }
         if self.betaflight.thrust_max_mps2 != self.plant.thrust_max_mps2 {
             return invalid(
                 "betaflight.thrust_max_mps2",
@@ -570,6 +584,11 @@ impl Config {
         self.rotors.validate()?;
         if self.betaflight.sitl {
             self.check_betaflight_sitl()?;
+        } else if self.launch.vehicle == "betaflight-bridge" && self.betaflight.rc == RcLink::Udp {
+            return Err(ConfigError::Invalid {
+                key: "betaflight.rc".into(),
+                reason: "\"udp\" reaches only betaflight-sim's simulated receiver (betaflight.sitl): a flight controller needs \"msp\" or \"crsf\"".into(),
+            });
         }
         self.natnet.validate()?;
         self.mission.validate()?;
@@ -743,6 +762,47 @@ mod tests {
                 .unwrap_err()
                 .to_string();
             assert!(e.contains(key), "{to}: {e}");
+        }
+        for (add, key) in [
+            (
+                "rc = \"crsf\"\ncrsf_port = \"/dev/ttyUSB1\"",
+                "betaflight.rc",
+            ),
+            ("publish_state = true", "betaflight.publish_state"),
+        ] {
+            let e = Config::from_toml(
+                &text.replace("[betaflight]\n", &format!("[betaflight]\n{add}\n")),
+                "bf.toml",
+            )
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains(key), "{add}: {e}");
+        }
+        // A flight controller: no simulated receiver to send UDP frames to.
+        let real = text.replace("\nsitl = true\n", "\nsitl = false\n");
+        let e = Config::from_toml(&real, "bf.toml").unwrap_err().to_string();
+        assert!(e.contains("betaflight.rc") && e.contains("\"msp\""), "{e}");
+        let msp = real.replace(
+            "[betaflight]\n",
+            "[betaflight]\nrc = \"msp\"\nmsp = \"serial:/dev/ttyACM0\"\n",
+        );
+        assert_eq!(
+            Config::from_toml(&msp, "bf.toml").unwrap().betaflight.rc,
+            RcLink::Msp
+        );
+        for (bad, why) in [
+            ("msp = \"serial:\"", "device is missing"),
+            ("msp = \"serial:/dev/ttyACM0:fast\"", "not a number"),
+            ("msp = \"udp:1.2.3.4:5\"", "serial:DEVICE"),
+            ("rc = \"crsf\"", "betaflight.crsf_port"),
+        ] {
+            let e = Config::from_toml(
+                &real.replace("[betaflight]\n", &format!("[betaflight]\n{bad}\n")),
+                "bf.toml",
+            )
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains(why), "{bad}: {e}");
         }
         let e = Config::from_toml(
             "[betaflight]

@@ -113,6 +113,25 @@ impl Default for MavlinkConfig {
     }
 }
 
+/// How `betaflight-bridge` delivers its RC frames to the flight controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RcLink {
+    /// UDP frames to `betaflight-sim`'s simulated radio receiver
+    /// (`receiver_port`), which passes them on to the SITL: SITL only.
+    Udp,
+    /// `MSP_SET_RAW_RC` on the MSP link (`msp`): Betaflight's receiver set to
+    /// MSP (Configurator: Receiver → Receiver mode "MSP"; CLI `feature
+    /// RX_MSP`). Its own RX-loss detection (150 ms without a frame) starts
+    /// the failsafe. For a flight controller on USB or a UART, and for SITL.
+    Msp,
+    /// CRSF RC frames (`RC_CHANNELS_PACKED`, 16 channels of 11 bits, 420 000
+    /// baud) to a serial port (`crsf_port`), wired to a UART of the flight
+    /// controller whose receiver is serial CRSF (`serialrx_provider = CRSF`):
+    /// what a receiver would send it, for boards whose USB is busy with MSP.
+    Crsf,
+}
+
 /// `[betaflight]`: a Betaflight flight controller in acro mode (or its SITL),
 /// flown by `betaflight-bridge`; `sitl = true` lets the launcher start the
 /// firmware and the motor-level vehicle `betaflight-sim` too.
@@ -126,12 +145,31 @@ pub struct BetaflightConfig {
     /// The SITL binary; empty: `tools/betaflight/betaflight_4.6.0_SITL` in
     /// the build's target folder (what `scripts/betaflight-sitl` builds).
     pub sitl_binary: String,
-    /// MSP link: `tcp:HOST:PORT` (SITL: `tcp:127.0.0.1:5761`). The RC
-    /// frames go over UDP to the receiver (`receiver_port`); a serial MSP
-    /// link and MSP RC for real flight controllers are not in this version.
+    /// MSP link: `tcp:HOST:PORT` (SITL: `tcp:127.0.0.1:5761`) or
+    /// `serial:DEVICE[:BAUD]` (a flight controller's USB port, whose baud
+    /// rate does not matter, or a UART with MSP enabled on it:
+    /// `serial:/dev/ttyACM0`, `serial:/dev/ttyUSB0:500000`; default 115200).
     pub msp: String,
+    /// How the RC frames reach the flight controller: `"udp"` (SITL through
+    /// `betaflight-sim`'s receiver), `"msp"` (MSP RC on the MSP link) or
+    /// `"crsf"` (a CRSF receiver's frames on `crsf_port`).
+    pub rc: RcLink,
+    /// Rate of MSP RC frames (`rc = "msp"`), Hz: the newest command, resent
+    /// at most this often. Betaflight handles one MSP packet per run of its
+    /// serial task (`serial_update_rate_hz`, 100 Hz by default), shared with
+    /// the bridge's read-back requests: keep this at most half of it (raise
+    /// `serial_update_rate_hz` on the flight controller for more). 5–1000.
+    pub msp_rc_rate_hz: f64,
+    /// Serial port of `rc = "crsf"`: `DEVICE[:BAUD]` (default 420000, CRSF's
+    /// rate), e.g. a USB-UART adapter wired to the flight controller's RX pad.
+    pub crsf_port: String,
+    /// Publish the firmware's attitude and gyro (MSP) as `vehicle/state`, as
+    /// `mavlink-bridge` does for PX4 (position and velocity NaN: motion
+    /// capture measures those). Off with SITL, where `betaflight-sim`
+    /// publishes the simulated vehicle's full state there.
+    pub publish_state: bool,
     /// UDP port on which `betaflight-sim` plays the vehicle's radio receiver
-    /// (the bridge sends its RC frames here; 1024–65535).
+    /// (the bridge sends its RC frames here with `rc = "udp"`; 1024–65535).
     pub receiver_port: u16,
     /// The simulated receiver declares signal loss after this long without
     /// a frame, s (a real receiver's failsafe timeout: 0.1–1). SITL's own
@@ -178,6 +216,10 @@ impl Default for BetaflightConfig {
             sitl: false,
             sitl_binary: String::new(),
             msp: "tcp:127.0.0.1:5761".into(),
+            rc: RcLink::Udp,
+            msp_rc_rate_hz: 50.0,
+            crsf_port: String::new(),
+            publish_state: false,
             receiver_port: 9014,
             receiver_timeout_s: 0.15,
             command_timeout_s: 0.1,
@@ -199,6 +241,7 @@ impl BetaflightConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         check_ranges!(self, "betaflight", {
             receiver_port: 1024.0, 65535.0;
+            msp_rc_rate_hz: 5.0, 1000.0;
             receiver_timeout_s: 0.02, 2.0;
             command_timeout_s: 0.02, 2.0;
             arm_channel: 1.0, 12.0;
@@ -225,14 +268,63 @@ impl BetaflightConfig {
                 reason: "must differ from betaflight.arm_channel".into(),
             });
         }
-        if !self.msp.starts_with("tcp:") {
+        if !(self.msp.starts_with("tcp:") || self.msp.starts_with("serial:")) {
             return Err(ConfigError::Invalid {
                 key: "betaflight.msp".into(),
-                reason: format!("must be tcp:HOST:PORT (got {:?})", self.msp),
+                reason: format!(
+                    "must be tcp:HOST:PORT or serial:DEVICE[:BAUD] (got {:?})",
+                    self.msp
+                ),
             });
+        }
+        if let Some(device) = self.msp.strip_prefix("serial:") {
+            serial_address(device).map_err(|reason| ConfigError::Invalid {
+                key: "betaflight.msp".into(),
+                reason,
+            })?;
+        }
+        if self.rc == RcLink::Crsf {
+            serial_address(&self.crsf_port).map_err(|reason| ConfigError::Invalid {
+                key: "betaflight.crsf_port".into(),
+                reason: format!("{reason} (rc = \"crsf\" needs the adapter's port)"),
+            })?;
+            if self.msp.starts_with("serial:")
+                && self.msp[7..].split(':').next() == self.crsf_port.split(':').next()
+            {
+                return Err(ConfigError::Invalid {
+                    key: "betaflight.crsf_port".into(),
+                    reason: "must differ from the MSP link's port".into(),
+                });
+            }
         }
         Ok(())
     }
+}
+
+/// Baud rate of a `serial:` MSP link without one (Betaflight's MSP default).
+pub const MSP_DEFAULT_BAUD: u32 = 115_200;
+/// CRSF's baud rate (a receiver's UART to the flight controller).
+pub const CRSF_BAUD: u32 = 420_000;
+
+/// A serial port address `DEVICE[:BAUD]`: the device path and the baud
+/// rate (`None`: the link's default). 1200–4 000 000 baud.
+pub fn serial_address(address: &str) -> Result<(String, Option<u32>), String> {
+    let (device, baud) = match address.rsplit_once(':') {
+        Some((d, b)) => {
+            let baud: u32 = b
+                .parse()
+                .map_err(|_| format!("baud rate {b:?} is not a number (DEVICE[:BAUD])"))?;
+            if !(1200..=4_000_000).contains(&baud) {
+                return Err(format!("baud rate {baud} is outside 1200–4000000"));
+            }
+            (d, Some(baud))
+        }
+        None => (address, None),
+    };
+    if device.is_empty() {
+        return Err("the serial device is missing (DEVICE[:BAUD], e.g. /dev/ttyACM0)".into());
+    }
+    Ok((device.to_string(), baud))
 }
 
 /// Connection schemes the `mavlink` crate parses.

@@ -14,26 +14,39 @@
 //!   the operator's start (`operator/command`) and low again once the
 //!   mission has landed (`mission/status`). Betaflight's own checks (throttle
 //!   low, level, calibrated) still decide; the bridge never arms by itself.
+//! - **RC link** (`betaflight.rc`, [`RcSink`]): UDP frames to
+//!   `betaflight-sim`'s simulated receiver (SITL), `MSP_SET_RAW_RC` on the
+//!   MSP link (Betaflight's receiver set to MSP: SITL, or a flight
+//!   controller on USB or a UART), or CRSF frames on a serial adapter wired
+//!   to the flight controller's receiver UART. The firmware's receiver mode
+//!   is checked over MSP at start-up.
+//! - **MSP link** (`betaflight.msp`): `tcp:HOST:PORT` (SITL) or
+//!   `serial:DEVICE[:BAUD]` ([`msp::Link`]); requests and MSP RC frames share
+//!   it, one whole frame per write.
 //! - **Failsafe**: commands older than `betaflight.command_timeout_s` stop
-//!   the RC frames: the receiver's signal loss, then Betaflight's failsafe
-//!   (configured at start-up over MSP: stage 1 for `failsafe_delay_ds`, then
-//!   AUTO-LAND at `failsafe_throttle_us`), take over.
+//!   the RC frames: the receiver's signal loss (Betaflight's own after
+//!   150 ms without MSP or CRSF frames; the simulated receiver's with UDP),
+//!   then Betaflight's failsafe (configured at start-up over MSP: stage 1
+//!   for `failsafe_delay_ds`, then AUTO-LAND at `failsafe_thrust_mps2`),
+//!   take over.
 //! - **Read-back**: a thread polls MSP (status, attitude, gyro) and the
 //!   bridge publishes it as `vehicle/link` at 10 Hz (`armed`, `offboard` =
-//!   armed in acro without failsafe, attitude, rates).
+//!   armed in acro without failsafe, attitude, rates), and with
+//!   `betaflight.publish_state` as `vehicle/state` at each reply (attitude
+//!   and rates; position and velocity NaN, as motion capture measures them).
 
 use crate::msp::{self, i16_at, Msp, Status};
 use crate::rates::{RateProfile, PITCH, ROLL, YAW};
 use crate::sitl::{RcPacket, RC_CHANNELS};
 use anyhow::Context;
 use quad_ilc_core::config::ClockMode;
-use quad_ilc_core::hardware::BetaflightConfig;
+use quad_ilc_core::hardware::{BetaflightConfig, RcLink};
 use quad_ilc_core::math::Quat;
 use quad_ilc_core::mission::{OperatorCommand, Phase};
-use quad_ilc_core::msg::{Command, Header, VehicleLink};
+use quad_ilc_core::msg::{Command, Header, VehicleLink, VehicleState};
 use quad_ilc_kit::{secs, topics, ServiceKit};
 use quad_ilc_transport::{mono_ns, Pacer};
-use std::net::{TcpStream, UdpSocket};
+use std::net::UdpSocket;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -127,41 +140,153 @@ pub fn attitude(roll_ddeg: i16, pitch_ddeg: i16, heading_deg: i16) -> Quat {
 
 /// What the read-back thread saw last.
 #[derive(Debug, Clone, Copy, Default)]
-struct Readback {
-    replies: u64,
-    last_reply: Option<Instant>,
-    /// CLOCK_MONOTONIC time of the attitude and gyro reply, ns.
-    read_mono_ns: u64,
-    status: Status,
-    attitude: [f64; 4],
-    rates: [f64; 3],
+pub struct Readback {
+    /// MSP replies so far.
+    pub replies: u64,
+    /// When the last reply came.
+    pub last_reply: Option<Instant>,
+    /// CLOCK_MONOTONIC time of the attitude and gyro reply, ns (0: none yet).
+    pub read_mono_ns: u64,
+    /// The last `MSP_STATUS_EX`.
+    pub status: Status,
+    /// Attitude, body FLU → world, `[w, x, y, z]`.
+    pub attitude: [f64; 4],
+    /// Body rates (FLU), rad/s.
+    pub rates: [f64; 3],
 }
 
-fn connect(address: &str, timeout: Duration) -> anyhow::Result<TcpStream> {
-    let target = address
-        .strip_prefix("tcp:")
-        .context("only tcp: MSP links are supported by this version")?;
-    let deadline = Instant::now() + timeout;
-    loop {
-        match TcpStream::connect(target) {
-            Ok(s) => {
-                s.set_read_timeout(Some(Duration::from_millis(20)))?;
-                s.set_nodelay(true)?;
-                return Ok(s);
+/// The firmware's read-back as `vehicle/state` (what a real vehicle's
+/// bridge knows: attitude and rates; position and velocity NaN, from
+/// motion capture instead), `thrust_mps2` the thrust last commanded.
+pub fn vehicle_state(
+    r: &Readback,
+    seq: u64,
+    time_s: f64,
+    control_rate_hz: f64,
+    thrust_mps2: f64,
+    failsafe: bool,
+) -> VehicleState {
+    let tick = (time_s * control_rate_hz).round().max(0.0) as u64;
+    let mut header = Header::new(seq, tick, time_s, f64::NAN);
+    header.origin_mono_ns = r.read_mono_ns;
+    VehicleState {
+        header,
+        position: [f64::NAN; 3],
+        velocity: [f64::NAN; 3],
+        attitude: r.attitude,
+        body_rates: r.rates,
+        thrust_mps2,
+        failsafe: u32::from(failsafe),
+        reserved: 0,
+    }
+}
+
+/// Where the RC frames go ([`RcLink`]).
+#[derive(Debug)]
+pub enum RcSink {
+    /// UDP to `betaflight-sim`'s simulated receiver.
+    Udp(UdpSocket, u16),
+    /// `MSP_SET_RAW_RC` on the MSP link: the first `channels` channels.
+    Msp(msp::FrameWriter, usize),
+    /// CRSF frames on a serial port.
+    Crsf(serialport::TTYPort),
+}
+
+impl RcSink {
+    /// Opens the link `bf.rc` names (the MSP link's writer for MSP RC).
+    pub fn open(bf: &BetaflightConfig, link: &msp::Link) -> anyhow::Result<Self> {
+        Ok(match bf.rc {
+            RcLink::Udp => RcSink::Udp(UdpSocket::bind("127.0.0.1:0")?, bf.receiver_port),
+            RcLink::Msp => RcSink::Msp(link.writer(), msp_rc_channels(bf)),
+            RcLink::Crsf => RcSink::Crsf(
+                msp::open_serial(&bf.crsf_port, quad_ilc_core::hardware::CRSF_BAUD)
+                    .context("the CRSF link (betaflight.crsf_port)")?,
+            ),
+        })
+    }
+
+    /// Sends one frame.
+    pub fn send(&mut self, f: &RcPacket) -> std::io::Result<()> {
+        match self {
+            RcSink::Udp(socket, port) => socket
+                .send_to(&f.encode(), ("127.0.0.1", *port))
+                .map(|_| ()),
+            RcSink::Msp(writer, n) => writer.send(msp::SET_RAW_RC, &msp_rc_payload(f, *n)),
+            RcSink::Crsf(port) => {
+                use std::io::Write;
+                port.write_all(&crate::crsf::frame(&f.channels))
             }
-            Err(e) if Instant::now() < deadline => {
-                tracing::debug!("MSP {target}: {e}; retrying");
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            Err(e) => return Err(e).with_context(|| format!("MSP link {address}")),
         }
     }
+}
+
+/// Channels an MSP RC frame carries: AETR and AUX1–4, or up to the highest
+/// AUX channel the bridge uses (each channel costs 2 bytes on a UART).
+pub fn msp_rc_channels(bf: &BetaflightConfig) -> usize {
+    (4 + usize::from(bf.arm_channel.max(bf.failsafe_channel))).max(8)
+}
+
+/// `MSP_SET_RAW_RC`'s payload: the first `n` channels, µs, little-endian.
+pub fn msp_rc_payload(f: &RcPacket, n: usize) -> Vec<u8> {
+    f.channels[..n]
+        .iter()
+        .flat_map(|c| c.to_le_bytes())
+        .collect()
+}
+
+/// MSP packets per second the firmware handles (a burst of requests, one
+/// answered per run of its serial task, `serial_update_rate_hz`): MSP RC at
+/// `rc_rate_hz` needs 1.5× that (a third left for the read-back); fewer is
+/// an error that says what to change.
+fn check_msp_throughput(m: &mut Msp<msp::Link>, rc_rate_hz: f64) -> anyhow::Result<()> {
+    let rate = m.capacity(msp::ATTITUDE, 16)?;
+    tracing::info!(
+        packets_per_s = format!("{rate:.0}"),
+        msp_rc_rate_hz = rc_rate_hz,
+        "MSP capacity measured"
+    );
+    anyhow::ensure!(
+        rate >= 1.5 * rc_rate_hz,
+        "Betaflight handles {rate:.0} MSP packets/s, too few for MSP RC at betaflight.msp_rc_rate_hz = {rc_rate_hz} (needs {:.0}): raise its serial task's rate (CLI: set serial_update_rate_hz = 1000, save) or lower msp_rc_rate_hz",
+        1.5 * rc_rate_hz
+    );
+    Ok(())
+}
+
+/// Checks that the firmware's receiver is what `rc` feeds: MSP for MSP RC,
+/// serial CRSF for CRSF. (SITL's receiver is MSP until a UDP frame comes.)
+fn check_receiver(m: &mut Msp<msp::Link>, rc: RcLink) -> anyhow::Result<()> {
+    let needed = match rc {
+        RcLink::Udp => return Ok(()),
+        RcLink::Msp => msp::FEATURE_RX_MSP,
+        RcLink::Crsf => msp::FEATURE_RX_SERIAL,
+    };
+    let f = m.request(msp::FEATURE_CONFIG, &[])?;
+    anyhow::ensure!(f.len() >= 4, "MSP_FEATURE_CONFIG: {} bytes", f.len());
+    let features = msp::u32_at(&f, 0);
+    anyhow::ensure!(
+        features & needed != 0,
+        "{}",
+        match rc {
+            RcLink::Msp => "betaflight.rc = \"msp\" but Betaflight's receiver is not MSP: set Receiver → Receiver mode \"MSP\" in the Configurator (CLI: feature RX_MSP, save)",
+            _ => "betaflight.rc = \"crsf\" but Betaflight's receiver is not serial: set Receiver → Receiver mode \"Serial (via UART)\", provider CRSF, and Serial RX on the adapter's UART (CLI: feature RX_SERIAL, set serialrx_provider = CRSF, save)",
+        }
+    );
+    if rc == RcLink::Crsf {
+        let rx = m.request(msp::RX_CONFIG, &[])?;
+        anyhow::ensure!(
+            rx.first() == Some(&msp::SERIALRX_CRSF),
+            "betaflight.rc = \"crsf\" but Betaflight's serial receiver protocol is {:?}, not CRSF (CLI: set serialrx_provider = CRSF, save)",
+            rx.first()
+        );
+    }
+    Ok(())
 }
 
 /// Sets up the firmware: mode ranges for ARM and FAILSAFE, the failsafe
 /// procedure; returns its rate profile and box order.
 fn configure(
-    m: &mut Msp<TcpStream>,
+    m: &mut Msp<msp::Link>,
     bf: &BetaflightConfig,
     throttle: &Throttle,
 ) -> anyhow::Result<(RateProfile, Vec<u8>)> {
@@ -177,6 +302,7 @@ fn configure(
         }
     };
     let profile = RateProfile::parse(&tuning)?;
+    check_receiver(m, bf.rc)?;
     for (axis, name) in [(ROLL, "roll"), (PITCH, "pitch"), (YAW, "yaw")] {
         let max = profile.max_dps(axis);
         anyhow::ensure!(
@@ -209,6 +335,9 @@ fn configure(
         "Betaflight failsafe: stage 1 holds the sticks' last throttle for {} s, then AUTO-LAND",
         f64::from(bf.failsafe_delay_ds) / 10.0
     );
+    if bf.rc == RcLink::Msp {
+        check_msp_throughput(m, bf.msp_rc_rate_hz)?;
+    }
     if !bf.pids.is_empty() {
         let mut pids = m.request(msp::PID, &[])?;
         anyhow::ensure!(pids.len() >= 9, "MSP_PID: {} bytes", pids.len());
@@ -218,10 +347,15 @@ fn configure(
         m.request(msp::SET_PID, &pids)?;
         tracing::info!(pids = ?bf.pids, "Betaflight rate-loop gains set");
     }
+    // Saved and applied: the failsafe reads its stage 1 length only when
+    // the configuration is (re)loaded, as the Configurator's Save does.
+    m.request(msp::EEPROM_WRITE, &[])
+        .context("saving the settings (MSP_EEPROM_WRITE; refused while armed)")?;
+    tracing::info!("Betaflight settings saved and applied (MSP_EEPROM_WRITE)");
     Ok((profile, boxes))
 }
 
-fn read_back(m: &mut Msp<TcpStream>, shared: &Mutex<Readback>) -> Result<(), msp::MspError> {
+fn read_back(m: &mut Msp<msp::Link>, shared: &Mutex<Readback>) -> Result<(), msp::MspError> {
     let status = Status::parse(&m.request(msp::STATUS_EX, &[])?)?;
     let att = m.request(msp::ATTITUDE, &[])?;
     let imu = m.request(msp::RAW_IMU, &[])?;
@@ -331,10 +465,9 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
         cfg.controller.rate_max_dps,
         bf.rate_max_dps
     );
-    let mut link = Msp::new(
-        connect(&bf.msp, Duration::from_secs(30))?,
-        Duration::from_secs(2),
-    );
+    let port = msp::Link::open(&bf.msp, Duration::from_secs(30))?;
+    let mut rc = RcSink::open(&bf, &port)?;
+    let mut link = Msp::new(port, Duration::from_secs(2));
     let throttle = Throttle {
         thrust_max_mps2: bf.thrust_max_mps2,
         idle: bf.motor_idle,
@@ -372,10 +505,20 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
             })?
     };
     let arm_index = 3 + usize::from(bf.arm_channel);
-    let rc = UdpSocket::bind("127.0.0.1:0")?;
-    let receiver = ("127.0.0.1", bf.receiver_port);
+    let rc_interval = match bf.rc {
+        RcLink::Msp => secs(1.0 / bf.msp_rc_rate_hz),
+        RcLink::Udp | RcLink::Crsf => Duration::ZERO,
+    };
+    let (mut rc_pending, mut rc_last) = (None::<RcPacket>, None::<Instant>);
 
     let link_pub = kit.publisher(topics::LINK)?;
+    // A real vehicle's attitude and rates as the firmware reports them (SITL:
+    // betaflight-sim publishes the simulated vehicle's whole state instead).
+    let state_pub = bf
+        .publish_state
+        .then(|| kit.publisher(topics::VEHICLE_STATE))
+        .transpose()?;
+    let (mut state_seq, mut state_read_ns, mut last_thrust) = (0u64, 0u64, f64::NAN);
     let commands = kit.subscriber(topics::COMMAND)?;
     let own = pattern
         .map(|_| kit.publisher(topics::COMMAND))
@@ -427,7 +570,10 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
         }
         if let Some(states) = &states {
             while let Some(v) = states.try_recv()? {
-                height = Some((v.position[2], v.velocity[2]));
+                // A real vehicle's state (publish_state) has no position.
+                if v.position[2].is_finite() && v.velocity[2].is_finite() {
+                    height = Some((v.position[2], v.velocity[2]));
+                }
             }
         }
         if let (Some(p), Some(own)) = (pattern, &own) {
@@ -484,13 +630,23 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
             }
             out.commands_received += 1;
             last_cmd = Some(now);
+            last_thrust = cmd.thrust_mps2;
             if stale {
                 tracing::warn!("commands are back: RC frames resume");
                 stale = false;
             }
-            let f = frame(&profile, &throttle, &cmd, arm_index, switch_up);
-            rc.send_to(&f.encode(), receiver)?;
-            out.setpoints_sent += 1;
+            rc_pending = Some(frame(&profile, &throttle, &cmd, arm_index, switch_up));
+        }
+        // The newest command's frame; over MSP at most every rc_interval
+        // (the firmware reads one MSP packet per serial task run).
+        if let Some(f) = rc_pending {
+            if rc_last.is_none_or(|l| now.duration_since(l) >= rc_interval) {
+                rc.send(&f)
+                    .with_context(|| format!("sending RC ({:?})", bf.rc))?;
+                out.setpoints_sent += 1;
+                rc_last = Some(now);
+                rc_pending = None;
+            }
         }
         if let Some(at) = last_cmd {
             if !stale && now.duration_since(at) > secs(bf.command_timeout_s) {
@@ -503,6 +659,24 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
             }
         }
         let t = now.duration_since(started).as_secs_f64();
+        if let Some(state_pub) = &state_pub {
+            let r = *shared.lock().unwrap_or_else(|e| e.into_inner());
+            if r.read_mono_ns != state_read_ns {
+                state_read_ns = r.read_mono_ns;
+                let failsafe = failsafe_bit.is_some_and(|b| r.status.modes & b != 0);
+                let mut state = vehicle_state(
+                    &r,
+                    state_seq,
+                    t,
+                    cfg.experiment.control_rate_hz,
+                    last_thrust,
+                    failsafe,
+                );
+                state.header.publish_mono_ns = mono_ns();
+                state_seq += 1;
+                state_pub.send(&state)?;
+            }
+        }
         if t - last_status >= STATUS_PERIOD_S {
             last_status = t;
             let r = *shared.lock().unwrap_or_else(|e| e.into_inner());
@@ -586,6 +760,42 @@ mod tests {
         assert!(f.channels[3] < 1500, "yaw left (FLU +z) is stick left");
         assert_eq!(f.channels[4], 2000);
         assert_eq!(frame(&p, &throttle(), &cmd, 4, false).channels[4], 1000);
+    }
+
+    #[test]
+    fn msp_rc_carries_aetr_and_the_aux_channels_in_use() {
+        let mut bf = BetaflightConfig::default();
+        assert_eq!(msp_rc_channels(&bf), 8);
+        bf.failsafe_channel = 7;
+        assert_eq!(msp_rc_channels(&bf), 11);
+        let mut f = RcPacket {
+            timestamp_us: 0,
+            channels: [1000; RC_CHANNELS],
+        };
+        f.channels[0] = 1500;
+        f.channels[2] = 0x0708;
+        let p = msp_rc_payload(&f, 8);
+        assert_eq!(p.len(), 16);
+        assert_eq!(p[..6], [0xdc, 0x05, 0xe8, 0x03, 0x08, 0x07]);
+    }
+
+    #[test]
+    fn a_real_vehicles_state_is_the_firmwares_attitude_and_rates_without_position() {
+        let r = Readback {
+            read_mono_ns: 42,
+            attitude: [0.0, 1.0, 0.0, 0.0],
+            rates: [0.1, -0.2, 0.3],
+            ..Readback::default()
+        };
+        let s = vehicle_state(&r, 7, 1.0, 200.0, 9.0, true);
+        assert_eq!(
+            (s.header.seq, s.header.tick, s.header.origin_mono_ns),
+            (7, 200, 42)
+        );
+        assert_eq!(s.attitude, r.attitude);
+        assert_eq!(s.body_rates, r.rates);
+        assert!(s.position.iter().chain(&s.velocity).all(|v| v.is_nan()));
+        assert_eq!((s.thrust_mps2, s.failsafe), (9.0, 1));
     }
 
     #[test]

@@ -13,6 +13,7 @@
 //!   as plant-sim does, and plays the vehicle's radio receiver.
 
 pub mod bridge;
+pub mod crsf;
 pub mod msp;
 pub mod rates;
 pub mod sim;

@@ -1,9 +1,15 @@
 //! A minimal MSP (MultiWii Serial Protocol) v1 client: `$M<` requests and
-//! `$M>` / `$M!` replies, over any byte stream (SITL's TCP port, a flight
-//! controller's USB serial port).
+//! `$M>` / `$M!` replies, over any byte stream: [`Link`] opens SITL's TCP
+//! port or a flight controller's serial port (USB or a UART).
 
+use anyhow::Context;
 use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+/// Longest a single read of a [`Link`] blocks (bounds every wait).
+pub const READ_SLICE: Duration = Duration::from_millis(20);
 
 /// `MSP_MODE_RANGES`: the mode activation ranges.
 pub const MODE_RANGES: u8 = 34;
@@ -32,6 +38,140 @@ pub const BOXIDS: u8 = 119;
 pub const STATUS_EX: u8 = 150;
 /// `MSP_SET_RAW_RC`: RC channels from MSP (an MSP receiver).
 pub const SET_RAW_RC: u8 = 200;
+/// `MSP_EEPROM_WRITE`: saves the settings and applies them (Betaflight
+/// re-reads its configuration: the failsafe's stage 1 length, for one, only
+/// takes effect then). Refused while armed.
+pub const EEPROM_WRITE: u8 = 250;
+/// `MSP_FEATURE_CONFIG`: the enabled features (a `u32` mask).
+pub const FEATURE_CONFIG: u8 = 36;
+/// `FEATURE_RX_MSP`: Betaflight's receiver is MSP (`MSP_SET_RAW_RC`).
+pub const FEATURE_RX_MSP: u32 = 1 << 14;
+/// `FEATURE_RX_SERIAL`: Betaflight's receiver is a serial protocol (CRSF, SBUS …).
+pub const FEATURE_RX_SERIAL: u32 = 1 << 3;
+/// `MSP_RX_CONFIG`: the receiver's settings (`serialrx_provider` first).
+pub const RX_CONFIG: u8 = 44;
+/// `serialrx_provider` of CRSF.
+pub const SERIALRX_CRSF: u8 = 9;
+
+/// A byte stream to the flight controller whose writes are whole frames:
+/// the writing half is shared ([`Link::writer`]), so RC frames from one
+/// thread and requests from another never interleave.
+pub struct Link {
+    reader: Box<dyn Read + Send>,
+    writer: FrameWriter,
+    /// What was opened, for messages.
+    pub address: String,
+}
+
+impl std::fmt::Debug for Link {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Link")
+            .field("address", &self.address)
+            .finish()
+    }
+}
+
+/// The shared writing half of a [`Link`]: each call writes one whole frame.
+#[derive(Clone)]
+pub struct FrameWriter(Arc<Mutex<Box<dyn Write + Send>>>);
+
+impl std::fmt::Debug for FrameWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("FrameWriter")
+    }
+}
+
+impl FrameWriter {
+    /// Writes `bytes` in one piece.
+    pub fn write_frame(&self, bytes: &[u8]) -> std::io::Result<()> {
+        // Written to the kernel's buffer; no drain (`tcdrain` would wait
+        // for the UART, and pseudo-terminals refuse it).
+        self.0
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .write_all(bytes)
+    }
+
+    /// Sends an MSP command without waiting for its reply.
+    pub fn send(&self, cmd: u8, payload: &[u8]) -> std::io::Result<()> {
+        self.write_frame(&frame(cmd, payload))
+    }
+}
+
+/// Opens a serial port `DEVICE[:BAUD]` raw (8N1, no flow control), its reads
+/// bounded by [`READ_SLICE`].
+pub fn open_serial(address: &str, default_baud: u32) -> anyhow::Result<serialport::TTYPort> {
+    let (device, baud) =
+        quad_ilc_core::hardware::serial_address(address).map_err(anyhow::Error::msg)?;
+    let baud = baud.unwrap_or(default_baud);
+    serialport::new(&device, baud)
+        .timeout(READ_SLICE)
+        .data_bits(serialport::DataBits::Eight)
+        .parity(serialport::Parity::None)
+        .stop_bits(serialport::StopBits::One)
+        .flow_control(serialport::FlowControl::None)
+        .open_native()
+        .with_context(|| format!("serial port {device} at {baud} baud"))
+}
+
+impl Link {
+    /// Opens `tcp:HOST:PORT` (retried until `timeout`: SITL may still be
+    /// starting) or `serial:DEVICE[:BAUD]` (default 115 200 baud).
+    pub fn open(address: &str, timeout: Duration) -> anyhow::Result<Self> {
+        let (reader, writer): (Box<dyn Read + Send>, Box<dyn Write + Send>) = if let Some(target) =
+            address.strip_prefix("tcp:")
+        {
+            let deadline = Instant::now() + timeout;
+            let s = loop {
+                match TcpStream::connect(target) {
+                    Ok(s) => break s,
+                    Err(e) if Instant::now() < deadline => {
+                        tracing::debug!("MSP {target}: {e}; retrying");
+                        std::thread::sleep(Duration::from_millis(100));
+                    }
+                    Err(e) => return Err(e).with_context(|| format!("MSP link {address}")),
+                }
+            };
+            s.set_read_timeout(Some(READ_SLICE))?;
+            s.set_nodelay(true)?;
+            (Box::new(s.try_clone()?), Box::new(s))
+        } else if let Some(port) = address.strip_prefix("serial:") {
+            let p = open_serial(port, quad_ilc_core::hardware::MSP_DEFAULT_BAUD)
+                .with_context(|| format!("MSP link {address}"))?;
+            (Box::new(p.try_clone_native()?), Box::new(p))
+        } else {
+            anyhow::bail!("MSP link {address:?}: must be tcp:HOST:PORT or serial:DEVICE[:BAUD]");
+        };
+        Ok(Self {
+            reader,
+            writer: FrameWriter(Arc::new(Mutex::new(writer))),
+            address: address.to_string(),
+        })
+    }
+
+    /// The writing half, for another thread.
+    pub fn writer(&self) -> FrameWriter {
+        self.writer.clone()
+    }
+}
+
+impl Read for Link {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        self.reader.read(buf)
+    }
+}
+
+impl Write for Link {
+    /// Writes the whole buffer under the writer's lock (one frame per call).
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.writer.write_frame(buf)?;
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
 
 /// Errors of the MSP link.
 #[derive(Debug, thiserror::Error)]
@@ -112,6 +252,31 @@ impl<S: Read + Write> Msp<S> {
         Ok(())
     }
 
+    /// Reads what the stream has (at most one read-timeout slice) into the
+    /// buffer; the end of the stream is an error.
+    fn fill(&mut self) -> Result<(), MspError> {
+        let mut chunk = [0u8; 512];
+        match self.stream.read(&mut chunk) {
+            Ok(0) => Err(MspError::Io(std::io::Error::new(
+                std::io::ErrorKind::UnexpectedEof,
+                "the flight controller closed the link",
+            ))),
+            Ok(n) => {
+                self.buf.extend_from_slice(&chunk[..n]);
+                Ok(())
+            }
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                Ok(())
+            }
+            Err(e) => Err(e.into()),
+        }
+    }
+
     /// Sends a command and returns its reply's payload.
     pub fn request(&mut self, cmd: u8, payload: &[u8]) -> Result<Vec<u8>, MspError> {
         self.send(cmd, payload)?;
@@ -129,22 +294,37 @@ impl<S: Read + Write> Msp<S> {
             if Instant::now() >= deadline {
                 return Err(MspError::Timeout(cmd, self.timeout));
             }
-            let mut chunk = [0u8; 512];
-            match self.stream.read(&mut chunk) {
-                Ok(0) => {
-                    return Err(MspError::Io(std::io::Error::new(
-                        std::io::ErrorKind::UnexpectedEof,
-                        "the flight controller closed the link",
-                    )))
+            self.fill()?;
+        }
+    }
+}
+
+impl<S: Read + Write> Msp<S> {
+    /// The firmware's MSP capacity, packets/s: `n` requests of `cmd` sent at
+    /// once, answered one per run of its serial task; the rate is counted
+    /// from the first reply to the last (the link's latency left out).
+    pub fn capacity(&mut self, cmd: u8, n: usize) -> Result<f64, MspError> {
+        let burst: Vec<u8> = (0..n).flat_map(|_| frame(cmd, &[])).collect();
+        self.stream.write_all(&burst)?;
+        let deadline = Instant::now() + self.timeout * n as u32;
+        let (mut first, mut got) = (None::<Instant>, 0usize);
+        loop {
+            while let Some((_, c, _, used)) = parse(&self.buf) {
+                self.buf.drain(..used);
+                if c == cmd {
+                    got += 1;
+                    let now = Instant::now();
+                    let t0 = *first.get_or_insert(now);
+                    if got == n {
+                        let span = now.duration_since(t0).as_secs_f64();
+                        return Ok((n - 1) as f64 / span.max(1e-6));
+                    }
                 }
-                Ok(n) => self.buf.extend_from_slice(&chunk[..n]),
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                    ) => {}
-                Err(e) => return Err(e.into()),
             }
+            if Instant::now() >= deadline {
+                return Err(MspError::Timeout(cmd, self.timeout * n as u32));
+            }
+            self.fill()?;
         }
     }
 }
@@ -214,6 +394,59 @@ mod tests {
         let mut bad = reply[2..10].to_vec();
         bad[7] ^= 0xff;
         assert_eq!(parse(&bad), None);
+    }
+
+    /// A pseudo-terminal plays the flight controller's serial port: the
+    /// link opens it raw and a request gets its reply through it, while
+    /// another thread's frames (MSP RC) arrive whole between them.
+    #[test]
+    fn a_serial_link_carries_requests_and_whole_frames_from_another_thread() {
+        use serialport::SerialPort;
+        let (mut fc, device) = serialport::TTYPort::pair().expect("a pty pair");
+        let path = device.name().expect("the pty's name");
+        fc.set_timeout(Duration::from_millis(20)).unwrap();
+        let link = Link::open(&format!("serial:{path}:115200"), Duration::from_secs(1)).unwrap();
+        let rc = link.writer();
+        let mut m = Msp::new(link, Duration::from_secs(2));
+        let server = std::thread::spawn(move || {
+            // Answers one ATTITUDE request; counts the RC frames before it.
+            let (mut buf, mut rc_frames) = (Vec::new(), 0);
+            let end = Instant::now() + Duration::from_secs(5);
+            while Instant::now() < end {
+                let mut chunk = [0u8; 256];
+                if let Ok(n) = fc.read(&mut chunk) {
+                    buf.extend_from_slice(&chunk[..n]);
+                }
+                // Requests are `$M<` frames: parse them as replies would be.
+                let mut as_reply = buf.clone();
+                for i in 0..as_reply.len().saturating_sub(2) {
+                    if as_reply[i..i + 3] == *b"$M<" {
+                        as_reply[i + 2] = b'>';
+                    }
+                }
+                let mut at = 0;
+                while let Some((_, cmd, body, used)) = parse(&as_reply[at..]) {
+                    at += used;
+                    if cmd == SET_RAW_RC {
+                        assert_eq!(body.len(), 16, "a whole RC frame");
+                        rc_frames += 1;
+                    } else if cmd == ATTITUDE {
+                        let mut reply = frame(ATTITUDE, &[1, 0, 2, 0, 3, 0]);
+                        reply[2] = b'>';
+                        fc.write_all(&reply).unwrap();
+                        // Kept open: a closed pty's other end hangs up.
+                        return (rc_frames, fc);
+                    }
+                }
+            }
+            panic!("no request");
+        });
+        for _ in 0..3 {
+            rc.send(SET_RAW_RC, &[0xdc; 16]).unwrap();
+        }
+        let body = m.request(ATTITUDE, &[]).unwrap();
+        assert_eq!(body, vec![1, 0, 2, 0, 3, 0]);
+        assert_eq!(server.join().unwrap().0, 3);
     }
 
     #[test]

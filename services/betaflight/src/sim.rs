@@ -9,7 +9,9 @@
 //! plant-sim does, so mocap-feed, observer, controller and learner are the
 //! same as with plant-sim.
 //!
-//! It also plays the vehicle's radio receiver: the bridge's RC frames arrive
+//! With `betaflight.rc = "udp"` it also plays the vehicle's radio receiver
+//! (with `"msp"` the bridge talks to the firmware's own MSP receiver, and
+//! the firmware's RX-loss detection is the failsafe's input): the bridge's RC frames arrive
 //! on `betaflight.receiver_port` and go on to the firmware. A receiver
 //! without frames for `betaflight.receiver_timeout_s` declares signal loss;
 //! SITL's UDP receiver never does by itself, so the simulated receiver then
@@ -21,6 +23,7 @@ use anyhow::Context;
 use quad_ilc_core::config::ClockMode;
 use quad_ilc_core::dynamics::Plant;
 use quad_ilc_core::experiment::{initial_position, tick_time};
+use quad_ilc_core::hardware::RcLink;
 use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::math::Vec3;
 use quad_ilc_kit::{secs, topics, ServiceKit};
@@ -144,9 +147,20 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
     })?;
     motors.set_nonblocking(true)?;
     let receiver_port = cfg.betaflight.receiver_port;
-    let radio = UdpSocket::bind(("127.0.0.1", receiver_port))
-        .with_context(|| format!("UDP port {receiver_port} (betaflight.receiver_port)"))?;
-    radio.set_nonblocking(true)?;
+    // With MSP RC the bridge talks to the firmware's own MSP receiver, and
+    // any UDP RC frame would switch the SITL to its UDP receiver for good.
+    let radio = if cfg.betaflight.rc == RcLink::Udp {
+        let radio = UdpSocket::bind(("127.0.0.1", receiver_port))
+            .with_context(|| format!("UDP port {receiver_port} (betaflight.receiver_port)"))?;
+        radio.set_nonblocking(true)?;
+        Some(radio)
+    } else {
+        tracing::info!(
+            rc = ?cfg.betaflight.rc,
+            "RC does not pass through betaflight-sim: the simulated receiver is off"
+        );
+        None
+    };
     let mut receiver = Receiver::new(
         secs(cfg.betaflight.receiver_timeout_s),
         cfg.betaflight.failsafe_channel,
@@ -187,7 +201,7 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
             }
         }
         let now = Instant::now();
-        while let Ok(len) = radio.recv(&mut buf) {
+        while let Some(Ok(len)) = radio.as_ref().map(|r| r.recv(&mut buf)) {
             if let Some(frame) = RcPacket::decode(&buf[..len]) {
                 let out = receiver.on_frame(frame, now);
                 firmware.send_to(&out.encode(), ("127.0.0.1", RC_PORT))?;
