@@ -139,9 +139,19 @@ pub fn send_once(prefix: &str, command: OperatorCommand, wait: Duration) -> anyh
         std::thread::sleep(Duration::from_millis(20));
     }
     operator.send(command)?;
+    let mut last_phase = None::<Phase>;
     loop {
         let left = deadline.saturating_duration_since(Instant::now());
         if left.is_zero() {
+            if command == OperatorCommand::Start && last_phase == Some(Phase::Preflight) {
+                bail!(
+                    "the mission of run {prefix} took the request but is still in preflight ({}): \
+                     it takes off once its checks pass (with mission.require_armed_offboard, once \
+                     the vehicle reports armed and offboard, which a flight controller may take \
+                     many seconds to allow); give --wait more time",
+                    waited()
+                );
+            }
             bail!(
                 "the mission of run {prefix} did not acknowledge {command:?} ({}; it does \
                  not apply in every phase)",
@@ -157,6 +167,7 @@ pub fn send_once(prefix: &str, command: OperatorCommand, wait: Duration) -> anyh
             if acknowledges(command, s.phase()) {
                 return Ok(s.phase());
             }
+            last_phase = Some(s.phase());
         }
         if wake.shutdown() {
             bail!("interrupted");

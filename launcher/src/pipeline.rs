@@ -100,6 +100,15 @@ impl PipelineSpec<'_> {
         Ok(ChildSpec::new(&binary, find_binary(&binary)?, argv, log))
     }
 
+    /// How many processes [`vehicle_extras`](Self::vehicle_extras) starts.
+    pub fn vehicle_extra_count(&self) -> usize {
+        if self.cfg.betaflight.sitl {
+            2
+        } else {
+            0
+        }
+    }
+
     /// The processes besides the roles that the vehicle needs, started
     /// just before it (in this order) and stopped just after it: with
     /// `betaflight.sitl`, the firmware (in `out/betaflight-sitl`, where it

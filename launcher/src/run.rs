@@ -135,7 +135,7 @@ fn run_pipeline(
 ) -> anyhow::Result<Outcome> {
     follow.progress.println(&format!(
         "launching {} processes (prefix {}, clock {:?}{}); logs in {}",
-        ROLES.len(),
+        ROLES.len() + spec.vehicle_extra_count(),
         l.prefix,
         l.cfg.launch.clock,
         if l.record { ", with the recorder" } else { "" },

@@ -790,9 +790,22 @@ mod tests {
             Config::from_toml(&msp, "bf.toml").unwrap().betaflight.rc,
             RcLink::Msp
         );
+        let by_path = msp.replace("/dev/ttyACM0", "/dev/serial/by-path/pci-0:1.2:1.0");
+        assert!(
+            Config::from_toml(&by_path, "bf.toml").is_ok(),
+            "colons in a device path"
+        );
         for (bad, why) in [
             ("msp = \"serial:\"", "device is missing"),
-            ("msp = \"serial:/dev/ttyACM0:fast\"", "not a number"),
+            ("msp = \"serial:/dev/ttyACM0:12\"", "outside 1200"),
+            (
+                "rc = \"msp\"\nmsp_rc_rate_hz = 200\nmsp = \"serial:/dev/ttyS1:57600\"",
+                "of the link's 57600 baud",
+            ),
+            (
+                "rc = \"msp\"\nmsp_rc_rate_hz = 12\ncommand_timeout_s = 0.05",
+                "between MSP RC frames",
+            ),
             ("msp = \"udp:1.2.3.4:5\"", "serial:DEVICE"),
             ("rc = \"crsf\"", "betaflight.crsf_port"),
         ] {

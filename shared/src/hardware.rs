@@ -154,11 +154,15 @@ pub struct BetaflightConfig {
     /// `betaflight-sim`'s receiver), `"msp"` (MSP RC on the MSP link) or
     /// `"crsf"` (a CRSF receiver's frames on `crsf_port`).
     pub rc: RcLink,
-    /// Rate of MSP RC frames (`rc = "msp"`), Hz: the newest command, resent
-    /// at most this often. Betaflight handles one MSP packet per run of its
-    /// serial task (`serial_update_rate_hz`, 100 Hz by default), shared with
-    /// the bridge's read-back requests: keep this at most half of it (raise
-    /// `serial_update_rate_hz` on the flight controller for more). 5–1000.
+    /// Rate of MSP RC frames (`rc = "msp"`), Hz: the newest command's frame
+    /// on this grid, repeated while commands are fresh. Betaflight handles
+    /// one MSP packet per run of its serial task (`serial_update_rate_hz`,
+    /// 100 Hz by default), shared with the bridge's read-back (20 packets/s):
+    /// the bridge measures that capacity at start-up and needs this rate
+    /// plus 20 (raise `serial_update_rate_hz` on the flight controller for
+    /// more).
+    /// At least 1/`command_timeout_s` and 10 (Betaflight declares RX loss
+    /// after 150 ms without a frame); at most 1000.
     pub msp_rc_rate_hz: f64,
     /// Serial port of `rc = "crsf"`: `DEVICE[:BAUD]` (default 420000, CRSF's
     /// rate), e.g. a USB-UART adapter wired to the flight controller's RX pad.
@@ -241,7 +245,7 @@ impl BetaflightConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         check_ranges!(self, "betaflight", {
             receiver_port: 1024.0, 65535.0;
-            msp_rc_rate_hz: 5.0, 1000.0;
+            msp_rc_rate_hz: 10.0, 1000.0;
             receiver_timeout_s: 0.02, 2.0;
             command_timeout_s: 0.02, 2.0;
             arm_channel: 1.0, 12.0;
@@ -283,6 +287,37 @@ impl BetaflightConfig {
                 reason,
             })?;
         }
+        if self.rc == RcLink::Msp {
+            if self.msp_rc_rate_hz * self.command_timeout_s < 1.0 {
+                return Err(ConfigError::Invalid {
+                    key: "betaflight.msp_rc_rate_hz".into(),
+                    reason: format!(
+                        "{} Hz leaves more than betaflight.command_timeout_s = {} s between MSP RC frames",
+                        self.msp_rc_rate_hz, self.command_timeout_s
+                    ),
+                });
+            }
+            // A UART carries 10 bits per byte; a frame is 6 + 2·16 bytes.
+            // (A USB port's baud rate is nominal: it is fast enough.)
+            if let Some(device) = self.msp.strip_prefix("serial:") {
+                let (_, baud) = serial_address(device).map_err(|reason| ConfigError::Invalid {
+                    key: "betaflight.msp".into(),
+                    reason,
+                })?;
+                let baud = f64::from(baud.unwrap_or(MSP_DEFAULT_BAUD));
+                let load = self.msp_rc_rate_hz * 38.0 * 10.0 / baud;
+                if load > 0.5 {
+                    return Err(ConfigError::Invalid {
+                        key: "betaflight.msp_rc_rate_hz".into(),
+                        reason: format!(
+                            "MSP RC at {} Hz takes {:.0} % of the link's {baud} baud (at most 50 %, the rest for the read-back): raise the baud rate or lower the rate",
+                            self.msp_rc_rate_hz,
+                            100.0 * load
+                        ),
+                    });
+                }
+            }
+        }
         if self.rc == RcLink::Crsf {
             serial_address(&self.crsf_port).map_err(|reason| ConfigError::Invalid {
                 key: "betaflight.crsf_port".into(),
@@ -309,17 +344,19 @@ pub const CRSF_BAUD: u32 = 420_000;
 /// A serial port address `DEVICE[:BAUD]`: the device path and the baud
 /// rate (`None`: the link's default). 1200–4 000 000 baud.
 pub fn serial_address(address: &str) -> Result<(String, Option<u32>), String> {
+    // A baud rate is digits after the last colon; device paths may hold
+    // colons of their own (`/dev/serial/by-path/…-usb-0:1.2:1.0`).
     let (device, baud) = match address.rsplit_once(':') {
-        Some((d, b)) => {
+        Some((d, b)) if !b.is_empty() && b.bytes().all(|c| c.is_ascii_digit()) => {
             let baud: u32 = b
                 .parse()
-                .map_err(|_| format!("baud rate {b:?} is not a number (DEVICE[:BAUD])"))?;
+                .map_err(|_| format!("baud rate {b} is not a number"))?;
             if !(1200..=4_000_000).contains(&baud) {
                 return Err(format!("baud rate {baud} is outside 1200–4000000"));
             }
             (d, Some(baud))
         }
-        None => (address, None),
+        _ => (address, None),
     };
     if device.is_empty() {
         return Err("the serial device is missing (DEVICE[:BAUD], e.g. /dev/ttyACM0)".into());

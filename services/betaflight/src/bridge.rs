@@ -186,8 +186,9 @@ pub fn vehicle_state(
 pub enum RcSink {
     /// UDP to `betaflight-sim`'s simulated receiver.
     Udp(UdpSocket, u16),
-    /// `MSP_SET_RAW_RC` on the MSP link: the first `channels` channels.
-    Msp(msp::FrameWriter, usize),
+    /// `MSP_SET_RAW_RC` on the MSP link: all 16 channels (Betaflight
+    /// zeroes the ones a frame leaves out, and holds them at mid-stick).
+    Msp(msp::FrameWriter),
     /// CRSF frames on a serial port.
     Crsf(serialport::TTYPort),
 }
@@ -197,7 +198,7 @@ impl RcSink {
     pub fn open(bf: &BetaflightConfig, link: &msp::Link) -> anyhow::Result<Self> {
         Ok(match bf.rc {
             RcLink::Udp => RcSink::Udp(UdpSocket::bind("127.0.0.1:0")?, bf.receiver_port),
-            RcLink::Msp => RcSink::Msp(link.writer(), msp_rc_channels(bf)),
+            RcLink::Msp => RcSink::Msp(link.writer()),
             RcLink::Crsf => RcSink::Crsf(
                 msp::open_serial(&bf.crsf_port, quad_ilc_core::hardware::CRSF_BAUD)
                     .context("the CRSF link (betaflight.crsf_port)")?,
@@ -211,7 +212,7 @@ impl RcSink {
             RcSink::Udp(socket, port) => socket
                 .send_to(&f.encode(), ("127.0.0.1", *port))
                 .map(|_| ()),
-            RcSink::Msp(writer, n) => writer.send(msp::SET_RAW_RC, &msp_rc_payload(f, *n)),
+            RcSink::Msp(writer) => writer.send(msp::SET_RAW_RC, &msp_rc_payload(f)),
             RcSink::Crsf(port) => {
                 use std::io::Write;
                 port.write_all(&crate::crsf::frame(&f.channels))
@@ -220,24 +221,82 @@ impl RcSink {
     }
 }
 
-/// Channels an MSP RC frame carries: AETR and AUX1–4, or up to the highest
-/// AUX channel the bridge uses (each channel costs 2 bytes on a UART).
-pub fn msp_rc_channels(bf: &BetaflightConfig) -> usize {
-    (4 + usize::from(bf.arm_channel.max(bf.failsafe_channel))).max(8)
+/// `MSP_SET_RAW_RC`'s payload: the channels, µs, little-endian.
+pub fn msp_rc_payload(f: &RcPacket) -> Vec<u8> {
+    f.channels.iter().flat_map(|c| c.to_le_bytes()).collect()
 }
 
-/// `MSP_SET_RAW_RC`'s payload: the first `n` channels, µs, little-endian.
-pub fn msp_rc_payload(f: &RcPacket, n: usize) -> Vec<u8> {
-    f.channels[..n]
-        .iter()
-        .flat_map(|c| c.to_le_bytes())
-        .collect()
+/// When RC frames go out. With no interval (UDP, CRSF): each new command's
+/// frame, at once. With an interval (MSP RC, whose packets the firmware
+/// reads one per serial task run): the newest frame on a grid of that
+/// interval, repeated while commands are fresh, so the firmware's own
+/// 150 ms RX-loss timeout never fires while the bridge still flies. Stale
+/// commands ([`RcSchedule::on_stale`]) end all frames at once.
+#[derive(Debug, Clone)]
+pub struct RcSchedule {
+    interval: Duration,
+    latest: Option<RcPacket>,
+    unsent: bool,
+    next: Option<Instant>,
 }
+
+impl RcSchedule {
+    /// A schedule sending at most every `interval` (zero: on each command).
+    pub fn new(interval: Duration) -> Self {
+        Self {
+            interval,
+            latest: None,
+            unsent: false,
+            next: None,
+        }
+    }
+
+    /// A fresh command's frame.
+    pub fn on_command(&mut self, frame: RcPacket) {
+        self.latest = Some(frame);
+        self.unsent = true;
+    }
+
+    /// The commands went stale: nothing more until the next command.
+    pub fn on_stale(&mut self) {
+        self.latest = None;
+        self.unsent = false;
+    }
+
+    /// The frame to send at `now`, if one is due.
+    pub fn due(&mut self, now: Instant) -> Option<RcPacket> {
+        let frame = self.latest?;
+        if self.interval.is_zero() {
+            return std::mem::take(&mut self.unsent).then_some(frame);
+        }
+        if self.next.is_some_and(|n| now < n) {
+            return None;
+        }
+        // On the grid; a wake-up later than one interval starts a new grid.
+        let next = self.next.map_or(now, |n| n) + self.interval;
+        self.next = Some(if next <= now {
+            now + self.interval
+        } else {
+            next
+        });
+        self.unsent = false;
+        Some(frame)
+    }
+}
+
+/// Betaflight's `map AETR1234` as `MSP_RX_MAP` reports it: for roll,
+/// pitch, yaw, throttle and AUX1–4, the receiver channel each is read from.
+pub const RX_MAP_AETR1234: [u8; 8] = [0, 1, 3, 2, 4, 5, 6, 7];
+
+/// MSP packets per second the read-back takes with MSP RC (one
+/// `MSP_MULTIPLE_MSP` packet every 50 ms).
+pub const READ_BACK_PACKETS_PER_S: f64 = 20.0;
 
 /// MSP packets per second the firmware handles (a burst of requests, one
 /// answered per run of its serial task, `serial_update_rate_hz`): MSP RC at
-/// `rc_rate_hz` needs 1.5× that (a third left for the read-back); fewer is
-/// an error that says what to change.
+/// `rc_rate_hz` needs that plus the read-back's
+/// [`READ_BACK_PACKETS_PER_S`]; fewer is an error that says what to change
+/// (the frames would queue in the firmware, each later than the last).
 fn check_msp_throughput(m: &mut Msp<msp::Link>, rc_rate_hz: f64) -> anyhow::Result<()> {
     let rate = m.capacity(msp::ATTITUDE, 16)?;
     tracing::info!(
@@ -245,10 +304,10 @@ fn check_msp_throughput(m: &mut Msp<msp::Link>, rc_rate_hz: f64) -> anyhow::Resu
         msp_rc_rate_hz = rc_rate_hz,
         "MSP capacity measured"
     );
+    let needed = rc_rate_hz + READ_BACK_PACKETS_PER_S;
     anyhow::ensure!(
-        rate >= 1.5 * rc_rate_hz,
-        "Betaflight handles {rate:.0} MSP packets/s, too few for MSP RC at betaflight.msp_rc_rate_hz = {rc_rate_hz} (needs {:.0}): raise its serial task's rate (CLI: set serial_update_rate_hz = 1000, save) or lower msp_rc_rate_hz",
-        1.5 * rc_rate_hz
+        rate >= needed,
+        "Betaflight handles {rate:.0} MSP packets/s, too few for MSP RC at betaflight.msp_rc_rate_hz = {rc_rate_hz} and the read-back (needs {needed:.0}): raise its serial task's rate (CLI: set serial_update_rate_hz = 1000, save) or lower msp_rc_rate_hz"
     );
     Ok(())
 }
@@ -256,6 +315,13 @@ fn check_msp_throughput(m: &mut Msp<msp::Link>, rc_rate_hz: f64) -> anyhow::Resu
 /// Checks that the firmware's receiver is what `rc` feeds: MSP for MSP RC,
 /// serial CRSF for CRSF. (SITL's receiver is MSP until a UDP frame comes.)
 fn check_receiver(m: &mut Msp<msp::Link>, rc: RcLink) -> anyhow::Result<()> {
+    // The frames are AETR1234: any other channel map would fly the thrust
+    // on a stick.
+    let map = m.request(msp::RX_MAP, &[])?;
+    anyhow::ensure!(
+        map.get(..8) == Some(&RX_MAP_AETR1234[..]),
+        "Betaflight's channel map is {map:?}, not AETR1234 (the order of the bridge's RC frames): set it (CLI: map AETR1234, save)"
+    );
     let needed = match rc {
         RcLink::Udp => return Ok(()),
         RcLink::Msp => msp::FEATURE_RX_MSP,
@@ -349,16 +415,59 @@ fn configure(
     }
     // Saved and applied: the failsafe reads its stage 1 length only when
     // the configuration is (re)loaded, as the Configurator's Save does.
-    m.request(msp::EEPROM_WRITE, &[])
+    // A flash erase may take seconds on boards with large sectors.
+    m.request_within(msp::EEPROM_WRITE, &[], Duration::from_secs(10))
         .context("saving the settings (MSP_EEPROM_WRITE; refused while armed)")?;
     tracing::info!("Betaflight settings saved and applied (MSP_EEPROM_WRITE)");
     Ok((profile, boxes))
 }
 
-fn read_back(m: &mut Msp<msp::Link>, shared: &Mutex<Readback>) -> Result<(), msp::MspError> {
-    let status = Status::parse(&m.request(msp::STATUS_EX, &[])?)?;
-    let att = m.request(msp::ATTITUDE, &[])?;
-    let imu = m.request(msp::RAW_IMU, &[])?;
+/// The replies inside an `MSP_MULTIPLE_MSP` reply: each a size byte and
+/// that many bytes; `None` if they do not add up.
+pub fn split_multiple(b: &[u8]) -> Option<Vec<Vec<u8>>> {
+    let (mut out, mut at) = (Vec::new(), 0);
+    while at < b.len() {
+        let size = b[at] as usize;
+        out.push(b.get(at + 1..at + 1 + size)?.to_vec());
+        at += 1 + size;
+    }
+    Some(out)
+}
+
+/// One read-back: status, attitude and gyro in one `MSP_MULTIPLE_MSP`
+/// packet (the firmware reads one MSP packet per serial task run, shared
+/// with MSP RC), or in three requests where the firmware refuses it.
+fn read_back(
+    m: &mut Msp<msp::Link>,
+    shared: &Mutex<Readback>,
+    multiple: &mut bool,
+) -> Result<(), msp::MspError> {
+    const PARTS: [u8; 3] = [msp::STATUS_EX, msp::ATTITUDE, msp::RAW_IMU];
+    let replies = if *multiple {
+        match m.request(msp::MULTIPLE_MSP, &PARTS) {
+            Ok(b) => match split_multiple(&b) {
+                Some(parts) if parts.len() == PARTS.len() => Some(parts),
+                _ => return Err(msp::MspError::Short(msp::MULTIPLE_MSP, b.len(), 0)),
+            },
+            Err(msp::MspError::Refused(_)) => {
+                tracing::info!("MSP_MULTIPLE_MSP refused: three requests per read-back");
+                *multiple = false;
+                None
+            }
+            Err(e) => return Err(e),
+        }
+    } else {
+        None
+    };
+    let (status, att, imu) = match replies {
+        Some(mut p) => (p.remove(0), p.remove(0), p.remove(0)),
+        None => (
+            m.request(msp::STATUS_EX, &[])?,
+            m.request(msp::ATTITUDE, &[])?,
+            m.request(msp::RAW_IMU, &[])?,
+        ),
+    };
+    let status = Status::parse(&status)?;
     let read_mono_ns = mono_ns();
     if att.len() < 6 {
         return Err(msp::MspError::Short(msp::ATTITUDE, att.len(), 6));
@@ -488,28 +597,31 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
     let level_bits = bit_of(BOX_ANGLE).unwrap_or(0) | bit_of(BOX_HORIZON).unwrap_or(0);
     let shared = Arc::new(Mutex::new(Readback::default()));
     let stop = Arc::new(AtomicBool::new(false));
+    // With MSP RC the read-back shares the firmware's MSP capacity: 20 Hz
+    // (vehicle/link goes out at 10 Hz) instead of 50.
+    let pause = Duration::from_millis(if bf.rc == RcLink::Msp { 50 } else { 20 });
     let reader = {
         let (shared, stop) = (shared.clone(), stop.clone());
         std::thread::Builder::new()
             .name("msp-read-back".into())
             .spawn(move || {
+                let mut multiple = true;
                 while !stop.load(Ordering::Relaxed) {
-                    if let Err(e) = read_back(&mut link, &shared) {
+                    if let Err(e) = read_back(&mut link, &shared, &mut multiple) {
                         tracing::warn!("MSP read-back: {e}");
                         if matches!(e, msp::MspError::Io(_)) {
                             return;
                         }
                     }
-                    std::thread::sleep(Duration::from_millis(20));
+                    std::thread::sleep(pause);
                 }
             })?
     };
     let arm_index = 3 + usize::from(bf.arm_channel);
-    let rc_interval = match bf.rc {
+    let mut schedule = RcSchedule::new(match bf.rc {
         RcLink::Msp => secs(1.0 / bf.msp_rc_rate_hz),
         RcLink::Udp | RcLink::Crsf => Duration::ZERO,
-    };
-    let (mut rc_pending, mut rc_last) = (None::<RcPacket>, None::<Instant>);
+    });
 
     let link_pub = kit.publisher(topics::LINK)?;
     // A real vehicle's attitude and rates as the firmware reports them (SITL:
@@ -635,28 +747,31 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
                 tracing::warn!("commands are back: RC frames resume");
                 stale = false;
             }
-            rc_pending = Some(frame(&profile, &throttle, &cmd, arm_index, switch_up));
-        }
-        // The newest command's frame; over MSP at most every rc_interval
-        // (the firmware reads one MSP packet per serial task run).
-        if let Some(f) = rc_pending {
-            if rc_last.is_none_or(|l| now.duration_since(l) >= rc_interval) {
-                rc.send(&f)
-                    .with_context(|| format!("sending RC ({:?})", bf.rc))?;
-                out.setpoints_sent += 1;
-                rc_last = Some(now);
-                rc_pending = None;
-            }
+            schedule.on_command(frame(&profile, &throttle, &cmd, arm_index, switch_up));
         }
         if let Some(at) = last_cmd {
             if !stale && now.duration_since(at) > secs(bf.command_timeout_s) {
                 stale = true;
+                schedule.on_stale();
                 out.failsafe_count += 1;
                 tracing::warn!(
                     "commands stale for more than {} s: RC frames stopped, the receiver's and Betaflight's failsafe take over",
                     bf.command_timeout_s
                 );
             }
+        }
+        if let Some(f) = schedule.due(now) {
+            rc.send(&f)
+                .with_context(|| format!("sending RC ({:?})", bf.rc))?;
+            out.setpoints_sent += 1;
+        }
+        if reader.is_finished() {
+            // The firmware's link failed (logged by the read-back): the RC
+            // stops with the bridge, and the firmware's failsafe follows.
+            break Err(anyhow::anyhow!(
+                "the MSP link {} failed: the read-back stopped",
+                bf.msp
+            ));
         }
         let t = now.duration_since(started).as_secs_f64();
         if let Some(state_pub) = &state_pub {
@@ -763,20 +878,117 @@ mod tests {
     }
 
     #[test]
-    fn msp_rc_carries_aetr_and_the_aux_channels_in_use() {
-        let mut bf = BetaflightConfig::default();
-        assert_eq!(msp_rc_channels(&bf), 8);
-        bf.failsafe_channel = 7;
-        assert_eq!(msp_rc_channels(&bf), 11);
+    fn an_msp_rc_frame_is_the_commands_aetr_channels_then_the_aux_channels() {
+        let p = RateProfile::default_4_6();
+        let cmd = Command {
+            body_rates: [0.5, 0.0, 0.0],
+            thrust_mps2: 18.5,
+            ..Command::default()
+        };
+        let f = frame(&p, &throttle(), &cmd, 4, true);
+        let payload = msp_rc_payload(&f);
+        assert_eq!(payload.len(), 2 * RC_CHANNELS);
+        let ch = |i: usize| u16::from_le_bytes([payload[2 * i], payload[2 * i + 1]]);
+        assert!(ch(0) > 1500, "roll first: {}", ch(0));
+        assert_eq!(
+            (ch(1), ch(2), ch(3)),
+            (1500, 2000, 1500),
+            "pitch, throttle, yaw"
+        );
+        assert_eq!((ch(4), ch(5)), (2000, 1000), "AUX1 armed, AUX2 low");
+    }
+
+    fn packet(throttle: u16) -> RcPacket {
+        let mut channels = [1000; RC_CHANNELS];
+        channels[2] = throttle;
+        RcPacket {
+            timestamp_us: 0,
+            channels,
+        }
+    }
+
+    #[test]
+    fn msp_rc_goes_out_on_its_grid_repeating_the_newest_frame_until_stale() {
+        let t0 = Instant::now();
+        let ms = |n: u64| t0 + Duration::from_millis(n);
+        let mut s = RcSchedule::new(Duration::from_millis(20));
+        assert_eq!(s.due(t0), None, "nothing before the first command");
+        s.on_command(packet(1100));
+        assert_eq!(s.due(ms(0)), Some(packet(1100)));
+        s.on_command(packet(1200));
+        s.on_command(packet(1300));
+        assert_eq!(s.due(ms(5)), None, "at most every 20 ms");
+        assert_eq!(s.due(ms(20)), Some(packet(1300)), "the newest");
+        assert_eq!(s.due(ms(40)), Some(packet(1300)), "repeated while fresh");
+        assert_eq!(s.due(ms(45)), None);
+        s.on_stale();
+        assert_eq!(s.due(ms(60)), None, "never after stale");
+        assert_eq!(s.due(ms(200)), None);
+        s.on_command(packet(1400));
+        assert_eq!(s.due(ms(205)), Some(packet(1400)), "back at once");
+    }
+
+    #[test]
+    fn a_multiple_msp_reply_splits_into_its_parts() {
+        assert_eq!(
+            split_multiple(&[2, 7, 8, 0, 1, 9]),
+            Some(vec![vec![7, 8], vec![], vec![9]])
+        );
+        assert_eq!(split_multiple(&[3, 1]), None, "short");
+    }
+
+    #[test]
+    fn udp_and_crsf_rc_send_each_new_command_once() {
+        let t0 = Instant::now();
+        let mut s = RcSchedule::new(Duration::ZERO);
+        s.on_command(packet(1100));
+        assert_eq!(s.due(t0), Some(packet(1100)));
+        assert_eq!(s.due(t0), None, "not repeated");
+        s.on_command(packet(1200));
+        s.on_stale();
+        assert_eq!(
+            s.due(t0),
+            None,
+            "a command that went stale unsent is dropped"
+        );
+    }
+
+    /// CRSF frames on a serial port (a pseudo-terminal here) arrive whole
+    /// and decode to the frame's channels, as Betaflight's CRSF receiver
+    /// reads them.
+    #[test]
+    fn crsf_rc_frames_reach_the_serial_port_with_every_channel() {
+        use serialport::SerialPort;
+        use std::io::Read;
+        let (mut fc, adapter) = serialport::TTYPort::pair().expect("a pty pair");
+        fc.set_timeout(Duration::from_millis(200)).unwrap();
+        let bf = BetaflightConfig {
+            rc: RcLink::Crsf,
+            crsf_port: adapter.name().unwrap(),
+            ..BetaflightConfig::default()
+        };
+        // The MSP link (not used by CRSF RC) on a port of its own.
+        let (_fc_msp, msp_port) = serialport::TTYPort::pair().expect("a pty pair");
+        let link = msp::Link::open(
+            &format!("serial:{}", msp_port.name().unwrap()),
+            Duration::ZERO,
+        );
+        let mut sink = RcSink::open(&bf, &link.unwrap()).unwrap();
         let mut f = RcPacket {
             timestamp_us: 0,
             channels: [1000; RC_CHANNELS],
         };
-        f.channels[0] = 1500;
-        f.channels[2] = 0x0708;
-        let p = msp_rc_payload(&f, 8);
-        assert_eq!(p.len(), 16);
-        assert_eq!(p[..6], [0xdc, 0x05, 0xe8, 0x03, 0x08, 0x07]);
+        f.channels[0] = 1600;
+        f.channels[2] = 1350;
+        f.channels[4] = 2000;
+        sink.send(&f).unwrap();
+        let mut got = [0u8; crate::crsf::FRAME];
+        fc.read_exact(&mut got).unwrap();
+        assert_eq!((got[0], got[2]), (0xC8, 0x16));
+        let values = crate::crsf::unpack(&got[3..25].try_into().unwrap());
+        for (us, v) in f.channels.iter().zip(values) {
+            assert!((crate::crsf::microseconds(v) - f64::from(*us)).abs() < 0.5);
+        }
     }
 
     #[test]

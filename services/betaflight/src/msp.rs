@@ -42,6 +42,11 @@ pub const SET_RAW_RC: u8 = 200;
 /// re-reads its configuration: the failsafe's stage 1 length, for one, only
 /// takes effect then). Refused while armed.
 pub const EEPROM_WRITE: u8 = 250;
+/// `MSP_MULTIPLE_MSP`: several replies in one (the payload lists the
+/// commands; each reply comes as its size byte and its bytes).
+pub const MULTIPLE_MSP: u8 = 230;
+/// `MSP_RX_MAP`: the channel map (`rcmap`, 8 bytes).
+pub const RX_MAP: u8 = 64;
 /// `MSP_FEATURE_CONFIG`: the enabled features (a `u32` mask).
 pub const FEATURE_CONFIG: u8 = 36;
 /// `FEATURE_RX_MSP`: Betaflight's receiver is MSP (`MSP_SET_RAW_RC`).
@@ -265,10 +270,13 @@ impl<S: Read + Write> Msp<S> {
                 self.buf.extend_from_slice(&chunk[..n]);
                 Ok(())
             }
+            // A read cut short by a signal is tried again by the caller.
             Err(e)
                 if matches!(
                     e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    std::io::ErrorKind::WouldBlock
+                        | std::io::ErrorKind::TimedOut
+                        | std::io::ErrorKind::Interrupted
                 ) =>
             {
                 Ok(())
@@ -279,8 +287,18 @@ impl<S: Read + Write> Msp<S> {
 
     /// Sends a command and returns its reply's payload.
     pub fn request(&mut self, cmd: u8, payload: &[u8]) -> Result<Vec<u8>, MspError> {
+        self.request_within(cmd, payload, self.timeout)
+    }
+
+    /// [`request`](Self::request) waiting at most `timeout` for the reply.
+    pub fn request_within(
+        &mut self,
+        cmd: u8,
+        payload: &[u8],
+        timeout: Duration,
+    ) -> Result<Vec<u8>, MspError> {
         self.send(cmd, payload)?;
-        let deadline = Instant::now() + self.timeout;
+        let deadline = Instant::now() + timeout;
         loop {
             while let Some((dir, got, body, used)) = parse(&self.buf) {
                 self.buf.drain(..used);
@@ -292,7 +310,7 @@ impl<S: Read + Write> Msp<S> {
                 }
             }
             if Instant::now() >= deadline {
-                return Err(MspError::Timeout(cmd, self.timeout));
+                return Err(MspError::Timeout(cmd, timeout));
             }
             self.fill()?;
         }
@@ -396,12 +414,34 @@ mod tests {
         assert_eq!(parse(&bad), None);
     }
 
+    /// The requests in the front of `buf` (`$M<` frames): (command,
+    /// payload) each, the bytes used. A frame cut by another must fail.
+    fn requests(buf: &[u8]) -> (Vec<(u8, Vec<u8>)>, usize) {
+        let (mut out, mut at) = (Vec::new(), 0);
+        while buf.len() >= at + 6 {
+            assert_eq!(&buf[at..at + 3], b"$M<", "a frame cut by another: {buf:?}");
+            let size = buf[at + 3] as usize;
+            let end = at + 5 + size;
+            if buf.len() < end + 1 {
+                break;
+            }
+            let ck = buf[at + 3..end].iter().fold(0u8, |a, b| a ^ b);
+            assert_eq!(ck, buf[end], "checksum");
+            out.push((buf[at + 4], buf[at + 5..end].to_vec()));
+            at = end + 1;
+        }
+        (out, at)
+    }
+
     /// A pseudo-terminal plays the flight controller's serial port: the
-    /// link opens it raw and a request gets its reply through it, while
-    /// another thread's frames (MSP RC) arrive whole between them.
+    /// link opens it raw; requests from one thread get their replies while
+    /// another thread writes RC frames through the shared writer, and every
+    /// frame arrives whole.
     #[test]
     fn a_serial_link_carries_requests_and_whole_frames_from_another_thread() {
         use serialport::SerialPort;
+        const RC_FRAMES: usize = 200;
+        const REQUESTS: usize = 20;
         let (mut fc, device) = serialport::TTYPort::pair().expect("a pty pair");
         let path = device.name().expect("the pty's name");
         fc.set_timeout(Duration::from_millis(20)).unwrap();
@@ -409,44 +449,43 @@ mod tests {
         let rc = link.writer();
         let mut m = Msp::new(link, Duration::from_secs(2));
         let server = std::thread::spawn(move || {
-            // Answers one ATTITUDE request; counts the RC frames before it.
-            let (mut buf, mut rc_frames) = (Vec::new(), 0);
-            let end = Instant::now() + Duration::from_secs(5);
-            while Instant::now() < end {
+            let (mut buf, mut rc_frames, mut answered) = (Vec::new(), 0, 0);
+            let end = Instant::now() + Duration::from_secs(10);
+            while (rc_frames < RC_FRAMES || answered < REQUESTS) && Instant::now() < end {
                 let mut chunk = [0u8; 256];
                 if let Ok(n) = fc.read(&mut chunk) {
                     buf.extend_from_slice(&chunk[..n]);
                 }
-                // Requests are `$M<` frames: parse them as replies would be.
-                let mut as_reply = buf.clone();
-                for i in 0..as_reply.len().saturating_sub(2) {
-                    if as_reply[i..i + 3] == *b"$M<" {
-                        as_reply[i + 2] = b'>';
-                    }
-                }
-                let mut at = 0;
-                while let Some((_, cmd, body, used)) = parse(&as_reply[at..]) {
-                    at += used;
+                let (got, used) = requests(&buf);
+                buf.drain(..used);
+                for (cmd, body) in got {
                     if cmd == SET_RAW_RC {
-                        assert_eq!(body.len(), 16, "a whole RC frame");
+                        assert_eq!(body, vec![0xdc; 32], "a whole RC frame");
                         rc_frames += 1;
-                    } else if cmd == ATTITUDE {
+                    } else {
+                        assert_eq!(cmd, ATTITUDE);
                         let mut reply = frame(ATTITUDE, &[1, 0, 2, 0, 3, 0]);
                         reply[2] = b'>';
                         fc.write_all(&reply).unwrap();
-                        // Kept open: a closed pty's other end hangs up.
-                        return (rc_frames, fc);
+                        answered += 1;
                     }
                 }
             }
-            panic!("no request");
+            // Kept open until here: a closed pty's other end hangs up.
+            (rc_frames, answered, fc)
         });
-        for _ in 0..3 {
-            rc.send(SET_RAW_RC, &[0xdc; 16]).unwrap();
+        let writer = std::thread::spawn(move || {
+            for _ in 0..RC_FRAMES {
+                rc.send(SET_RAW_RC, &[0xdc; 32]).unwrap();
+                std::thread::sleep(Duration::from_micros(300));
+            }
+        });
+        for _ in 0..REQUESTS {
+            assert_eq!(m.request(ATTITUDE, &[]).unwrap(), vec![1, 0, 2, 0, 3, 0]);
         }
-        let body = m.request(ATTITUDE, &[]).unwrap();
-        assert_eq!(body, vec![1, 0, 2, 0, 3, 0]);
-        assert_eq!(server.join().unwrap().0, 3);
+        writer.join().unwrap();
+        let (rc_frames, answered, _fc) = server.join().unwrap();
+        assert_eq!((rc_frames, answered), (RC_FRAMES, REQUESTS));
     }
 
     #[test]
