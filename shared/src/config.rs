@@ -795,6 +795,15 @@ mod tests {
             Config::from_toml(&by_path, "bf.toml").is_ok(),
             "colons in a device path"
         );
+        // CRSF on the MSP link's own port (baud rates aside) is refused.
+        let same = by_path.replace(
+            "rc = \"msp\"",
+            "rc = \"crsf\"\ncrsf_port = \"/dev/serial/by-path/pci-0:1.2:1.0:420000\"",
+        );
+        let e = Config::from_toml(&same, "bf.toml").unwrap_err().to_string();
+        assert!(e.contains("must differ from the MSP link's port"), "{e}");
+        let other = same.replace("pci-0:1.2:1.0:420000", "pci-0:1.3:1.0");
+        assert!(Config::from_toml(&other, "bf.toml").is_ok(), "another port");
         for (bad, why) in [
             ("msp = \"serial:\"", "device is missing"),
             ("msp = \"serial:/dev/ttyACM0:12\"", "outside 1200"),

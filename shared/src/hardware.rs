@@ -281,12 +281,16 @@ impl BetaflightConfig {
                 ),
             });
         }
-        if let Some(device) = self.msp.strip_prefix("serial:") {
-            serial_address(device).map_err(|reason| ConfigError::Invalid {
+        // A serial MSP link's (device, baud), parsed once.
+        let msp_serial = self
+            .msp
+            .strip_prefix("serial:")
+            .map(serial_address)
+            .transpose()
+            .map_err(|reason| ConfigError::Invalid {
                 key: "betaflight.msp".into(),
                 reason,
             })?;
-        }
         if self.rc == RcLink::Msp {
             if self.msp_rc_rate_hz * self.command_timeout_s < 1.0 {
                 return Err(ConfigError::Invalid {
@@ -299,11 +303,7 @@ impl BetaflightConfig {
             }
             // A UART carries 10 bits per byte; a frame is 6 + 2·16 bytes.
             // (A USB port's baud rate is nominal: it is fast enough.)
-            if let Some(device) = self.msp.strip_prefix("serial:") {
-                let (_, baud) = serial_address(device).map_err(|reason| ConfigError::Invalid {
-                    key: "betaflight.msp".into(),
-                    reason,
-                })?;
+            if let Some((_, baud)) = &msp_serial {
                 let baud = f64::from(baud.unwrap_or(MSP_DEFAULT_BAUD));
                 let load = self.msp_rc_rate_hz * 38.0 * 10.0 / baud;
                 if load > 0.5 {
@@ -319,13 +319,12 @@ impl BetaflightConfig {
             }
         }
         if self.rc == RcLink::Crsf {
-            serial_address(&self.crsf_port).map_err(|reason| ConfigError::Invalid {
-                key: "betaflight.crsf_port".into(),
-                reason: format!("{reason} (rc = \"crsf\" needs the adapter's port)"),
-            })?;
-            if self.msp.starts_with("serial:")
-                && self.msp[7..].split(':').next() == self.crsf_port.split(':').next()
-            {
+            let (crsf_device, _) =
+                serial_address(&self.crsf_port).map_err(|reason| ConfigError::Invalid {
+                    key: "betaflight.crsf_port".into(),
+                    reason: format!("{reason} (rc = \"crsf\" needs the adapter's port)"),
+                })?;
+            if msp_serial.is_some_and(|(device, _)| device == crsf_device) {
                 return Err(ConfigError::Invalid {
                     key: "betaflight.crsf_port".into(),
                     reason: "must differ from the MSP link's port".into(),
