@@ -133,6 +133,21 @@ fn the_mission_flies_through_betaflight_sitl_and_the_learnt_error_falls() {
     support::assert_clean(&prefix);
 }
 
+/// The SITL, as the launcher starts it: in `dir/betaflight-sitl` seeded
+/// with the project's settings file, logging to `dir/betaflight-sitl.log`.
+fn start_sitl(dir: &Path, prefix: &str) -> Guard {
+    let firmware_dir = dir.join("betaflight-sitl");
+    quad_ilc_launcher::pipeline::seed_sitl_settings(&sitl(), &firmware_dir).unwrap();
+    let out = std::fs::File::create(dir.join("betaflight-sitl.log")).unwrap();
+    Guard::start(
+        Command::new(sitl())
+            .args(["127.0.0.1", prefix])
+            .current_dir(&firmware_dir)
+            .stdout(out.try_clone().unwrap())
+            .stderr(out),
+    )
+}
+
 /// How the bench's bridge reaches the firmware.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Wiring {
@@ -254,16 +269,7 @@ impl Bench {
         let text = sitl_config(4).replace("[betaflight]\n", &format!("[betaflight]\n{msp}"));
         let (prefix, dir, cfg) = support::unique_with_config(tag, &text);
         let log = |name: &str| std::fs::File::create(dir.join(format!("{name}.log"))).unwrap();
-        let firmware_dir = dir.join("betaflight-sitl");
-        quad_ilc_launcher::pipeline::seed_sitl_settings(&sitl(), &firmware_dir).unwrap();
-        let out = log("betaflight-sitl");
-        let sitl = Guard::start(
-            Command::new(sitl())
-                .args(["127.0.0.1", &prefix])
-                .current_dir(&firmware_dir)
-                .stdout(out.try_clone().unwrap())
-                .stderr(out),
-        );
+        let sitl = start_sitl(&dir, &prefix);
         let service = |name: &'static str, extra: &[&str]| {
             let out = log(name);
             Guard::start(
@@ -612,16 +618,7 @@ fn an_rc_link_that_does_not_match_the_firmwares_receiver_is_one_line() {
         &format!("\nsitl = false\nrc = \"crsf\"\ncrsf_port = \"{path}\"\n"),
     );
     let (prefix, dir, cfg) = support::unique_with_config("bfcrsf", &text);
-    let firmware_dir = dir.join("betaflight-sitl");
-    quad_ilc_launcher::pipeline::seed_sitl_settings(&sitl(), &firmware_dir).unwrap();
-    let out = std::fs::File::create(dir.join("betaflight-sitl.log")).unwrap();
-    let _sitl = Guard::start(
-        Command::new(sitl())
-            .args(["127.0.0.1", &prefix])
-            .current_dir(&firmware_dir)
-            .stdout(out.try_clone().unwrap())
-            .stderr(out),
-    );
+    let _sitl = start_sitl(&dir, &prefix);
     let mut bridge = Guard::spawn(
         Command::new(support::bin("betaflight-bridge"))
             .arg("--config")
