@@ -133,11 +133,15 @@ fn the_mission_flies_through_betaflight_sitl_and_the_learnt_error_falls() {
     support::assert_clean(&prefix);
 }
 
-/// The SITL, as the launcher starts it: in `dir/betaflight-sitl` seeded
-/// with the project's settings file, logging to `dir/betaflight-sitl.log`.
-fn start_sitl(dir: &Path, prefix: &str) -> Guard {
+/// The SITL, as the launcher starts it: in `dir/betaflight-sitl` (seeded
+/// with the project's settings file for MSP RC), logging to
+/// `dir/betaflight-sitl.log`.
+fn start_sitl(dir: &Path, prefix: &str, msp_rc: bool) -> Guard {
     let firmware_dir = dir.join("betaflight-sitl");
-    quad_ilc_launcher::pipeline::seed_sitl_settings(&sitl(), &firmware_dir).unwrap();
+    std::fs::create_dir_all(&firmware_dir).unwrap();
+    if msp_rc {
+        quad_ilc_launcher::pipeline::seed_sitl_settings(&sitl(), &firmware_dir).unwrap();
+    }
     let out = std::fs::File::create(dir.join("betaflight-sitl.log")).unwrap();
     Guard::start(
         Command::new(sitl())
@@ -269,7 +273,7 @@ impl Bench {
         let text = sitl_config(4).replace("[betaflight]\n", &format!("[betaflight]\n{msp}"));
         let (prefix, dir, cfg) = support::unique_with_config(tag, &text);
         let log = |name: &str| std::fs::File::create(dir.join(format!("{name}.log"))).unwrap();
-        let sitl = start_sitl(&dir, &prefix);
+        let sitl = start_sitl(&dir, &prefix, wiring != Wiring::TcpUdp);
         let service = |name: &'static str, extra: &[&str]| {
             let out = log(name);
             Guard::start(
@@ -620,7 +624,7 @@ fn an_rc_link_that_does_not_match_the_firmwares_receiver_is_one_line() {
         &format!("\nsitl = false\nrc = \"crsf\"\ncrsf_port = \"{path}\"\n"),
     );
     let (prefix, dir, cfg) = support::unique_with_config("bfcrsf", &text);
-    let _sitl = start_sitl(&dir, &prefix);
+    let _sitl = start_sitl(&dir, &prefix, false);
     let mut bridge = Guard::spawn(
         Command::new(support::bin("betaflight-bridge"))
             .arg("--config")

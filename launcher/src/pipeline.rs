@@ -137,7 +137,13 @@ impl PipelineSpec<'_> {
         let firmware = std::fs::canonicalize(&firmware)
             .with_context(|| format!("Betaflight SITL {}", firmware.display()))?;
         let folder = out.join(SITL_FIRMWARE);
-        seed_sitl_settings(&firmware, &folder)?;
+        // Only MSP RC needs the faster serial task; UDP runs keep the
+        // firmware's defaults.
+        if self.cfg.betaflight.rc == quad_ilc_core::hardware::RcLink::Msp {
+            seed_sitl_settings(&firmware, &folder)?;
+        } else {
+            std::fs::create_dir_all(&folder).with_context(|| format!("{}", folder.display()))?;
+        }
         // Argument 1 is the address it sends its motor outputs to; the
         // prefix after it (ignored by the firmware) names the run's process.
         let mut argv = vec!["127.0.0.1".to_string(), self.prefix.clone()];
