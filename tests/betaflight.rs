@@ -261,7 +261,33 @@ struct Bench {
 }
 
 impl Bench {
+    /// The bench, started once more if the firmware never answered
+    /// betaflight-sim's sensor packets: 2 of 30 starts here, a fault of
+    /// the SITL's start not traced (its arming stays refused for the boot
+    /// grace time, its clock apparently not running, and not one motor
+    /// packet comes). Said on stderr when it happens.
     fn start(tag: &str, pattern: &str, wiring: Wiring) -> Self {
+        let bench = Self::start_once(tag, pattern, wiring);
+        let end = Instant::now() + Duration::from_secs(20);
+        while Instant::now() < end {
+            let sim = bench.log("betaflight-sim");
+            if sim.contains("first motor outputs") {
+                return bench;
+            }
+            if sim.contains(betaflight::sim::NO_MOTORS_WARNING) {
+                eprintln!(
+                    "the SITL never sent motor outputs: the bench starts once more\n{}",
+                    bench.logs()
+                );
+                drop(bench);
+                return Self::start_once(tag, pattern, wiring);
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        bench
+    }
+
+    fn start_once(tag: &str, pattern: &str, wiring: Wiring) -> Self {
         let (cable, msp) = match wiring {
             Wiring::SerialMsp => {
                 let (c, path) = SerialCable::new();
@@ -315,32 +341,34 @@ impl Drop for Bench {
     }
 }
 
+/// Roll and pitch: the rate the firmware's loop flies over a step's last
+/// 150 ms (0.45 s after it began) within this fraction of the command.
+/// Measured: 0.498–0.506 rad/s for 0.5 over 20 runs with UDP RC, 0.500–0.507
+/// over 5 with MSP RC at 40 Hz; with the 0.4 s steps of before, 0.385–0.514,
+/// the firmware's response (its clock follows betaflight-sim's packets) now
+/// and then coming 0.1–0.2 s late.
+const ROLL_PITCH: f64 = 0.10;
+/// Yaw over its steps' last 300 ms (0.7 s after they began): its authority
+/// is about 1/15 of roll's and its loop, under this tune, is still closing
+/// in (0.408–0.451 rad/s for 0.5 measured).
+const YAW: f64 = 0.25;
+
 /// The rate mapping against the firmware: RC at the controller's 200 Hz.
-/// The rate the firmware's loop flies once it has settled: within 10 % on
-/// roll and pitch after 0.25 s; within 25 % on yaw after 0.7 s (its
-/// authority is about 1/15 of roll's and its loop, under this tune, is
-/// still closing in).
 #[test]
 fn a_commanded_rate_step_is_the_rate_the_firmware_flies() {
-    rate_steps(Wiring::TcpUdp, 0.10, 0.25);
+    rate_steps(Wiring::TcpUdp);
 }
 
 /// Through the wiring of a flight controller on USB: MSP and MSP RC on one
 /// serial port (a pseudo-terminal forwarded to the SITL), the firmware's own
 /// MSP receiver. MSP RC comes at 40 Hz ([`MSP_RC`]): each step reaches the
-/// firmware up to one frame (25 ms) later, its feed-forward, fed a 5×
-/// coarser stick, kicks harder (0.77 rad/s for 0.5, up to 0.64 still in a
-/// reading 150 ms before a step's end) and its I term takes longer to
-/// recover: roll and pitch measured at 0.43–0.55 rad/s over a step's last
-/// 100 ms in 11 runs (one further run outside 15 %), so within 20 % here —
-/// a test of the link carrying each axis's rate, the precise mapping being
-/// the UDP test's; the firmware's gyro judged on the mean of its readings.
+/// firmware up to one frame (25 ms) later, and is judged as the UDP one.
 #[test]
 fn the_rate_steps_fly_over_a_serial_msp_link_with_msp_rc() {
-    rate_steps(Wiring::SerialMsp, 0.20, 0.25);
+    rate_steps(Wiring::SerialMsp);
 }
 
-fn rate_steps(wiring: Wiring, roll_pitch: f64, yaw: f64) {
+fn rate_steps(wiring: Wiring) {
     let _turn = ONE_SITL.lock().unwrap_or_else(|e| e.into_inner());
     let _machine = support::real_time();
     let bench = Bench::start(
@@ -398,22 +426,17 @@ fn rate_steps(wiring: Wiring, roll_pitch: f64, yaw: f64) {
         .header
         .publish_mono_ns;
     let mut at = first as f64;
-    let steps: Vec<(u64, usize, f64)> = STEPS
+    let steps: Vec<(u64, usize, f64, f64)> = STEPS
         .iter()
         .map(|(axis, sign, len)| {
             let end = at + len * 1e9;
             at = end + REST_S * 1e9;
-            (end as u64, *axis, sign * STEP_RADPS)
+            (end as u64, *axis, sign * STEP_RADPS, *len)
         })
         .collect();
     assert_eq!(steps.len(), 6, "six rate steps expected:\n{}", bench.logs());
-    for (end, axis, want) in steps {
-        // (MSP RC: roll and pitch judged over the steps' last 100 ms.)
-        let settled: u64 = match (axis, wiring) {
-            (2, _) => 300_000_000,
-            (_, Wiring::SerialMsp) => 100_000_000,
-            _ => 150_000_000,
-        };
+    for (end, axis, want, len) in steps {
+        let settled: u64 = if axis == 2 { 300_000_000 } else { 150_000_000 };
         let window = end - settled..end;
         let in_window = |ns: u64| window.contains(&ns);
         let actual: Vec<f64> = truth
@@ -437,26 +460,26 @@ fn rate_steps(wiring: Wiring, roll_pitch: f64, yaw: f64) {
             .filter(|l| in_window(l.header.origin_mono_ns))
             .map(|l| l.body_rates[axis])
             .collect();
+        // The whole step's response every 50 ms, for a failure's reading.
+        let start = end - (len * 1e9) as u64;
+        let response: Vec<f64> = truth
+            .iter()
+            .filter(|s| (start..end).contains(&s.header.publish_mono_ns))
+            .step_by(50)
+            .map(|s| s.body_rates[axis])
+            .collect();
         eprintln!(
-            "{wiring:?} axis {axis}: commanded {want:+.3} rad/s, vehicle {mean:+.3}, firmware gyro over MSP {firmware:+.3?}"
+            "{wiring:?} axis {axis}: commanded {want:+.3} rad/s, vehicle {mean:+.3}, firmware gyro over MSP {firmware:+.3?}; the step every 50 ms {response:+.2?}"
         );
-        // The rate the firmware's loop flies once it has settled (roll and
-        // pitch after 0.25 s, yaw after 0.7 s). MSP's gyro: the same, plus
-        // its 1/16.4 °/s steps and 1 °/s of slack for a reading between two
-        // samples.
-        let tolerance = if axis == 2 { yaw } else { roll_pitch } * want.abs();
+        // The rate the firmware's loop flies once it has settled. MSP's
+        // gyro: the same, plus its 1/16.4 °/s steps and 1 °/s of slack for a
+        // reading between two samples.
+        let tolerance = if axis == 2 { YAW } else { ROLL_PITCH } * want.abs();
         assert!(
             (mean - want).abs() < tolerance,
-            "axis {axis}: {mean} for {want}"
+            "axis {axis}: {mean} for {want} (the step every 50 ms {response:+.2?})"
         );
-        // Each reading with RC at the controller's rate; their mean with
-        // MSP RC's coarser, later steps.
-        let judged = if wiring == Wiring::SerialMsp && !firmware.is_empty() {
-            vec![firmware.iter().sum::<f64>() / firmware.len() as f64]
-        } else {
-            firmware.clone()
-        };
-        for g in &judged {
+        for g in &firmware {
             assert!(
                 (g - want).abs() < tolerance + 1f64.to_radians(),
                 "axis {axis}: firmware gyro {g} for {want} ({firmware:?})"

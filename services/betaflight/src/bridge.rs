@@ -292,19 +292,32 @@ pub const RX_MAP_AETR1234: [u8; 8] = [0, 1, 3, 2, 4, 5, 6, 7];
 /// `MSP_MULTIPLE_MSP` packet every 50 ms).
 pub const READ_BACK_PACKETS_PER_S: f64 = 20.0;
 
+/// Bursts the MSP capacity check sends at most (it stops at the first that
+/// shows enough).
+const CAPACITY_BURSTS: usize = 5;
+
 /// MSP packets per second the firmware handles (a burst of requests, one
 /// answered per run of its serial task, `serial_update_rate_hz`): MSP RC at
 /// `rc_rate_hz` needs that plus the read-back's
 /// [`READ_BACK_PACKETS_PER_S`]; fewer is an error that says what to change
 /// (the frames would queue in the firmware, each later than the last).
 fn check_msp_throughput(m: &mut Msp<msp::Link>, rc_rate_hz: f64) -> anyhow::Result<()> {
-    let rate = m.capacity(msp::ATTITUDE, 16)?;
+    let needed = rc_rate_hz + READ_BACK_PACKETS_PER_S;
+    // The capacity is the best of up to CAPACITY_BURSTS bursts: a burst the
+    // operating system delays (the firmware's task, a USB adapter, another
+    // process) measures the machine, not the firmware's serial task.
+    let mut rate = 0.0f64;
+    for _ in 0..CAPACITY_BURSTS {
+        rate = rate.max(m.capacity(msp::ATTITUDE, 16)?);
+        if rate >= needed {
+            break;
+        }
+    }
     tracing::info!(
         packets_per_s = format!("{rate:.0}"),
         msp_rc_rate_hz = rc_rate_hz,
         "MSP capacity measured"
     );
-    let needed = rc_rate_hz + READ_BACK_PACKETS_PER_S;
     anyhow::ensure!(
         rate >= needed,
         "Betaflight handles {rate:.0} MSP packets/s, too few for MSP RC at betaflight.msp_rc_rate_hz = {rc_rate_hz} and the read-back (needs {needed:.0}): raise its serial task's rate (CLI: set serial_update_rate_hz = 1000, save) or lower msp_rc_rate_hz"
@@ -512,14 +525,17 @@ pub const HOLD_HEIGHT_M: f64 = 2.0;
 pub const REST_S: f64 = 0.4;
 /// Size of the rate steps, rad/s.
 pub const STEP_RADPS: f64 = 0.5;
-/// The rate steps: axis (0 roll, 1 pitch, 2 yaw), sign, length in s. Yaw's
-/// are longer: its authority (the propellers' drag torque) is about 1/15 of
-/// roll's on this airframe, and its loop settles slower.
+/// The rate steps: axis (0 roll, 1 pitch, 2 yaw), sign, length in s. Roll
+/// and pitch's 0.6 s (0.3 rad of tilt) leave the firmware's loop time to
+/// settle after its feed-forward overshoot (about 0.65 rad/s for 0.5) even
+/// when the response comes 0.1–0.2 s late, as SITL's now and then does.
+/// Yaw's are longer: its authority (the propellers' drag torque) is about
+/// 1/15 of roll's on this airframe, and its loop settles slower.
 pub const STEPS: [(usize, f64, f64); 6] = [
-    (0, 1.0, 0.4),
-    (0, -1.0, 0.4),
-    (1, 1.0, 0.4),
-    (1, -1.0, 0.4),
+    (0, 1.0, 0.6),
+    (0, -1.0, 0.6),
+    (1, 1.0, 0.6),
+    (1, -1.0, 0.6),
     (2, 1.0, 1.0),
     (2, -1.0, 1.0),
 ];

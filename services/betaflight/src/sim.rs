@@ -35,6 +35,14 @@ use std::time::{Duration, Instant};
 /// ESCs stop the motors (the firmware sends one per sensor packet, 1 ms).
 pub const MOTOR_TIMEOUT: Duration = Duration::from_millis(50);
 
+/// Sensor packets the firmware has had without answering with a motor
+/// packet before betaflight-sim warns that its loop is not running.
+pub const FIRST_MOTORS_WITHIN: Duration = Duration::from_secs(5);
+
+/// The warning when the firmware has sent no motor packet within
+/// [`FIRST_MOTORS_WITHIN`] of the first sensor packet.
+pub const NO_MOTORS_WARNING: &str = "no motor outputs from the firmware";
+
 /// Pressure of the standard atmosphere at `altitude_m` above sea level, Pa.
 pub fn pressure_pa(altitude_m: f64) -> f64 {
     101_325.0 * (1.0 - 2.25577e-5 * altitude_m).powf(5.25588)
@@ -180,6 +188,7 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
     let mut outputs = [0.0; 4];
     let (mut motor_packets, mut missed) = (0u64, 0u64);
     let mut last_motor = Instant::now();
+    let (first_sent, mut warned) = (Instant::now(), false);
     loop {
         let wake = waiter.wait(Duration::from_secs(1))?;
         if wake.shutdown() {
@@ -215,6 +224,14 @@ pub fn run(kit: &ServiceKit) -> anyhow::Result<()> {
                 firmware.send_to(&frame.encode(), ("127.0.0.1", RC_PORT))?;
                 last_failsafe_frame = Some(now);
             }
+        }
+        if motor_packets == 0 && !warned && now.duration_since(first_sent) > FIRST_MOTORS_WITHIN {
+            // Betaflight SITL answers each sensor packet with its motors,
+            // disarmed too; silence means its loop is not running.
+            tracing::warn!(
+                "{NO_MOTORS_WARNING} {FIRST_MOTORS_WITHIN:?} after the first sensor packet: the firmware's loop is not running (is it listening on UDP {STATE_PORT} and sending to {MOTOR_PORT}?)"
+            );
+            warned = true;
         }
         // An ESC stops its motor when its signal stops (the firmware stalled
         // or died): no motor packet for MOTOR_TIMEOUT, motors off.
