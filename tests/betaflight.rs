@@ -73,11 +73,28 @@ fn the_mission_flies_through_betaflight_sitl_and_the_learnt_error_falls() {
     let _turn = ONE_SITL.lock().unwrap_or_else(|e| e.into_inner());
     let _machine = support::real_time();
     sitl();
-    let (prefix, dir, cfg) = support::unique_with_config("bfmission", &sitl_config(4));
-    let out = dir.join("out");
-    let mut g = Guard::spawn(&mut support::launch_cmd(&cfg, &out, &prefix));
-    let lines = g.stderr_lines();
-    lines.wait_for("operator keys", Duration::from_secs(60));
+    // Launched once more if the SITL never answers (see `Bench::start`).
+    let (prefix, out, mut g, lines) = {
+        let launch = || {
+            let (prefix, dir, cfg) = support::unique_with_config("bfmission", &sitl_config(4));
+            let out = dir.join("out");
+            let mut g = Guard::spawn(&mut support::launch_cmd(&cfg, &out, &prefix));
+            let lines = g.stderr_lines();
+            lines.wait_for("operator keys", Duration::from_secs(60));
+            (prefix, out, g, lines)
+        };
+        let first = launch();
+        if firmware_answered(&first.1.join("logs/betaflight-sim.log")) {
+            first
+        } else {
+            eprintln!("the SITL never sent motor outputs: the mission is launched once more");
+            let prefix = first.0.clone();
+            drop(first);
+            let left = support::wait_no_processes(&prefix, Duration::from_secs(10));
+            assert!(left.is_empty(), "{left:?}");
+            launch()
+        }
+    };
     // Nothing arms without the operator: the mission waits in preflight.
     std::thread::sleep(Duration::from_secs(8));
     let early = std::fs::read_to_string(out.join("logs/betaflight-bridge.log")).unwrap();
@@ -150,6 +167,26 @@ fn start_sitl(dir: &Path, prefix: &str, msp_rc: bool) -> Guard {
             .stdout(out.try_clone().unwrap())
             .stderr(out),
     )
+}
+
+/// Whether the SITL answered betaflight-sim's sensor packets with motor
+/// packets, from the simulator's log `sim_log`: false once it warns that
+/// none came ([`betaflight::sim::NO_MOTORS_WARNING`]); true when the first
+/// came, or when neither is logged within 20 s (the test then fails on its
+/// own terms).
+fn firmware_answered(sim_log: &Path) -> bool {
+    let end = Instant::now() + Duration::from_secs(20);
+    while Instant::now() < end {
+        let log = std::fs::read_to_string(sim_log).unwrap_or_default();
+        if log.contains("first motor outputs") {
+            return true;
+        }
+        if log.contains(betaflight::sim::NO_MOTORS_WARNING) {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    true
 }
 
 /// How the bench's bridge reaches the firmware.
@@ -268,23 +305,15 @@ impl Bench {
     /// packet comes). Said on stderr when it happens.
     fn start(tag: &str, pattern: &str, wiring: Wiring) -> Self {
         let bench = Self::start_once(tag, pattern, wiring);
-        let end = Instant::now() + Duration::from_secs(20);
-        while Instant::now() < end {
-            let sim = bench.log("betaflight-sim");
-            if sim.contains("first motor outputs") {
-                return bench;
-            }
-            if sim.contains(betaflight::sim::NO_MOTORS_WARNING) {
-                eprintln!(
-                    "the SITL never sent motor outputs: the bench starts once more\n{}",
-                    bench.logs()
-                );
-                drop(bench);
-                return Self::start_once(tag, pattern, wiring);
-            }
-            std::thread::sleep(Duration::from_millis(100));
+        if firmware_answered(&bench.dir.join("betaflight-sim.log")) {
+            return bench;
         }
-        bench
+        eprintln!(
+            "the SITL never sent motor outputs: the bench starts once more\n{}",
+            bench.logs()
+        );
+        drop(bench);
+        Self::start_once(tag, pattern, wiring)
     }
 
     fn start_once(tag: &str, pattern: &str, wiring: Wiring) -> Self {
