@@ -293,6 +293,7 @@ impl Drop for SerialCable {
 struct Bench {
     prefix: String,
     dir: PathBuf,
+    cfg: PathBuf,
     procs: Vec<(&'static str, Guard)>,
     _cable: Option<SerialCable>,
 }
@@ -327,28 +328,38 @@ impl Bench {
         };
         let text = sitl_config(4).replace("[betaflight]\n", &format!("[betaflight]\n{msp}"));
         let (prefix, dir, cfg) = support::unique_with_config(tag, &text);
-        let log = |name: &str| std::fs::File::create(dir.join(format!("{name}.log"))).unwrap();
         let sitl = start_sitl(&dir, &prefix, wiring != Wiring::TcpUdp);
-        let service = |name: &'static str, extra: &[&str]| {
-            let out = log(name);
-            Guard::start(
-                Command::new(support::bin(name))
-                    .arg("--config")
-                    .arg(&cfg)
-                    .args(["--prefix", &prefix, "--clock", "real-time"])
-                    .args(extra)
-                    .stdout(out.try_clone().unwrap())
-                    .stderr(out),
-            )
-        };
-        let sim = service("betaflight-sim", &[]);
-        let bridge = service("betaflight-bridge", &["--test-pattern", pattern]);
-        Bench {
+        let mut bench = Bench {
             prefix,
             dir,
-            procs: vec![("sitl", sitl), ("sim", sim), ("bridge", bridge)],
+            cfg,
+            procs: vec![("sitl", sitl)],
             _cable: cable,
-        }
+        };
+        let sim = bench.service("betaflight-sim", "betaflight-sim", &[]);
+        bench.procs.push(("sim", sim));
+        let bridge = bench.service(
+            "betaflight-bridge",
+            "betaflight-bridge",
+            &["--test-pattern", pattern],
+        );
+        bench.procs.push(("bridge", bridge));
+        bench
+    }
+
+    /// The service `name` on the bench's config and prefix, logging into
+    /// `log_name`.log.
+    fn service(&self, name: &str, log_name: &str, extra: &[&str]) -> Guard {
+        let out = std::fs::File::create(self.dir.join(format!("{log_name}.log"))).unwrap();
+        Guard::start(
+            Command::new(support::bin(name))
+                .arg("--config")
+                .arg(&self.cfg)
+                .args(["--prefix", &self.prefix, "--clock", "real-time"])
+                .args(extra)
+                .stdout(out.try_clone().unwrap())
+                .stderr(out),
+        )
     }
 
     fn log(&self, name: &str) -> String {
@@ -538,7 +549,7 @@ fn killing_the_bridge_flying_on_msp_rc_ends_in_betaflights_own_rx_loss_failsafe(
 fn kill_the_bridge_in_the_air(wiring: Wiring) {
     let _turn = ONE_SITL.lock().unwrap_or_else(|e| e.into_inner());
     let _machine = support::real_time();
-    let bench = Bench::start(
+    let mut bench = Bench::start(
         if wiring == Wiring::TcpUdp {
             "bffailsafe"
         } else {
@@ -631,6 +642,27 @@ fn kill_the_bridge_in_the_air(wiring: Wiring) {
         (7.5..10.5).contains(&descending.thrust_mps2),
         "failsafe thrust {}",
         descending.thrust_mps2
+    );
+    // The firmware keeps what the first bridge saved: a second bridge on it
+    // finds every setting already its own and writes nothing.
+    drop(m);
+    let again = bench.service("betaflight-bridge", "betaflight-bridge-again", &[]);
+    bench.procs.push(("bridge again", again));
+    let end = Instant::now() + Duration::from_secs(40);
+    let log = loop {
+        let log = bench.log("betaflight-bridge-again");
+        if log.contains("rate profile read") || log.contains("error") {
+            break log;
+        }
+        assert!(
+            Instant::now() < end,
+            "the second bridge did not configure:\n{log}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(
+        log.contains(betaflight::bridge::SETTINGS_MATCH) && !log.contains("EEPROM"),
+        "{log}"
     );
 }
 

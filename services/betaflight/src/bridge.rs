@@ -292,6 +292,10 @@ pub const RX_MAP_AETR1234: [u8; 8] = [0, 1, 3, 2, 4, 5, 6, 7];
 /// `MSP_MULTIPLE_MSP` packet every 50 ms).
 pub const READ_BACK_PACKETS_PER_S: f64 = 20.0;
 
+/// What the bridge logs when the firmware's settings are already its own
+/// (nothing is set or saved).
+pub const SETTINGS_MATCH: &str = "Betaflight's settings already match the bridge's";
+
 /// Bursts the MSP capacity check sends at most (it stops at the first that
 /// shows enough).
 const CAPACITY_BURSTS: usize = 5;
@@ -391,24 +395,44 @@ fn configure(
         );
     }
     let boxes = m.request(msp::BOXIDS, &[])?;
-    let range = |index: u8, id: u8, channel: u8| [index, id, channel - 1, 32, 48];
-    m.request(msp::SET_MODE_RANGE, &range(0, BOX_ARM, bf.arm_channel))?;
-    m.request(
-        msp::SET_MODE_RANGE,
-        &range(1, BOX_FAILSAFE, bf.failsafe_channel),
-    )?;
+    // Each setting is read first and set only where it differs, so that a
+    // board already set up is not written again (its flash, and a user's
+    // saved settings, stay as they are).
+    let mut changed = Vec::<&str>::new();
+    let ranges = m.request(msp::MODE_RANGES, &[])?;
+    for (index, id, channel, name) in [
+        (0u8, BOX_ARM, bf.arm_channel, "ARM range"),
+        (1, BOX_FAILSAFE, bf.failsafe_channel, "FAILSAFE range"),
+    ] {
+        let range = [index, id, channel - 1, 32, 48];
+        let at = 4 * usize::from(index);
+        if ranges.get(at..at + 4) != Some(&range[1..]) {
+            m.request(msp::SET_MODE_RANGE, &range)?;
+            changed.push(name);
+        }
+    }
     let mut fs = m.request(msp::FAILSAFE_CONFIG, &[])?;
     anyhow::ensure!(fs.len() >= 8, "MSP_FAILSAFE_CONFIG: {} bytes", fs.len());
+    let before = fs.clone();
     fs[0] = bf.failsafe_delay_ds;
     let landing = throttle.channel(bf.failsafe_thrust_mps2);
     fs[2..4].copy_from_slice(&landing.to_le_bytes());
     fs[4] = SWITCH_STAGE2;
     fs[7] = 0; // AUTO-LAND
-    m.request(msp::SET_FAILSAFE_CONFIG, &fs[..8])?;
+    if fs[..8] != before[..8] {
+        m.request(msp::SET_FAILSAFE_CONFIG, &fs[..8])?;
+        changed.push("failsafe");
+    }
     // Stage 1 holds the throttle (Betaflight's default drops it to idle).
     // RX-fail channels count in Betaflight's own order: roll, pitch, yaw,
-    // throttle (its channel map puts the receiver's AETR there).
-    m.request(msp::SET_RXFAIL_CONFIG, &[3, 1, 0xdc, 0x05])?;
+    // throttle (its channel map puts the receiver's AETR there); each is a
+    // mode (1: set) and a value, 1500 µs the neutral stick.
+    const HOLD: [u8; 3] = [1, 0xdc, 0x05];
+    let rxfail = m.request(msp::RXFAIL_CONFIG, &[])?;
+    if rxfail.get(9..12) != Some(&HOLD[..]) {
+        m.request(msp::SET_RXFAIL_CONFIG, &[3, HOLD[0], HOLD[1], HOLD[2]])?;
+        changed.push("rx-fail throttle");
+    }
     tracing::info!(
         landing_throttle_us = landing,
         "Betaflight failsafe: stage 1 holds the sticks' last throttle for {} s, then AUTO-LAND",
@@ -420,18 +444,29 @@ fn configure(
     if !bf.pids.is_empty() {
         let mut pids = m.request(msp::PID, &[])?;
         anyhow::ensure!(pids.len() >= 9, "MSP_PID: {} bytes", pids.len());
+        let before = pids.clone();
         for (axis, gains) in bf.pids.iter().enumerate() {
             pids[3 * axis..3 * axis + 3].copy_from_slice(gains);
         }
-        m.request(msp::SET_PID, &pids)?;
-        tracing::info!(pids = ?bf.pids, "Betaflight rate-loop gains set");
+        if pids != before {
+            m.request(msp::SET_PID, &pids)?;
+            changed.push("rate-loop gains");
+        }
+        tracing::info!(pids = ?bf.pids, "Betaflight rate-loop gains");
     }
-    // Saved and applied: the failsafe reads its stage 1 length only when
-    // the configuration is (re)loaded, as the Configurator's Save does.
-    // A flash erase may take seconds on boards with large sectors.
-    m.request_within(msp::EEPROM_WRITE, &[], Duration::from_secs(10))
-        .context("saving the settings (MSP_EEPROM_WRITE; refused while armed)")?;
-    tracing::info!("Betaflight settings saved and applied (MSP_EEPROM_WRITE)");
+    if changed.is_empty() {
+        tracing::info!("{SETTINGS_MATCH}: not written");
+    } else {
+        // Saved and applied: the failsafe reads its stage 1 length only
+        // when the configuration is (re)loaded, as the Configurator's Save
+        // does. A flash erase may take seconds on boards with large sectors.
+        m.request_within(msp::EEPROM_WRITE, &[], Duration::from_secs(10))
+            .context("saving the settings (MSP_EEPROM_WRITE; refused while armed)")?;
+        tracing::info!(
+            ?changed,
+            "Betaflight settings saved and applied (MSP_EEPROM_WRITE)"
+        );
+    }
     Ok((profile, boxes))
 }
 

@@ -19,6 +19,9 @@ pub const SET_MODE_RANGE: u8 = 35;
 pub const FAILSAFE_CONFIG: u8 = 75;
 /// `MSP_SET_FAILSAFE_CONFIG`.
 pub const SET_FAILSAFE_CONFIG: u8 = 76;
+/// `MSP_RXFAIL_CONFIG`: each channel's behaviour in failsafe stage 1 (mode,
+/// then the value in µs).
+pub const RXFAIL_CONFIG: u8 = 77;
 /// `MSP_SET_RXFAIL_CONFIG`: a channel's behaviour in failsafe stage 1.
 pub const SET_RXFAIL_CONFIG: u8 = 78;
 /// `MSP_RAW_IMU`: accelerometer, gyro (in the sensor's units: 1/16.4 °/s for
