@@ -92,7 +92,12 @@ fn the_mission_flies_through_betaflight_sitl_and_the_learnt_error_falls() {
             drop(first);
             let left = support::wait_no_processes(&prefix, Duration::from_secs(10));
             assert!(left.is_empty(), "{left:?}");
-            launch()
+            let again = launch();
+            assert!(
+                firmware_answered(&again.1.join("logs/betaflight-sim.log")),
+                "the SITL never sent motor outputs, twice"
+            );
+            again
         }
     };
     // Nothing arms without the operator: the mission waits in preflight.
@@ -202,8 +207,9 @@ enum Wiring {
     SerialMsp,
 }
 
-/// MSP RC at 40 Hz: the SITL's MSP capacity (74–212 packets/s measured
-/// here, one burst each run, with `serial_update_rate_hz = 1000`) must hold
+/// MSP RC at 40 Hz: the SITL's MSP capacity (with `serial_update_rate_hz =
+/// 1000`: 74–212 packets/s measured here in single bursts, once 53; 106–165
+/// as the best of up to five, over the serial pty) must hold
 /// it and the read-back's 20; a board's serial task at its default 100 Hz
 /// holds the default 50.
 const MSP_RC: &str = "rc = \"msp\"\nmsp_rc_rate_hz = 40\n";
@@ -314,7 +320,13 @@ impl Bench {
             bench.logs()
         );
         drop(bench);
-        Self::start_once(tag, pattern, wiring)
+        let bench = Self::start_once(tag, pattern, wiring);
+        assert!(
+            firmware_answered(&bench.dir.join("betaflight-sim.log")),
+            "the SITL never sent motor outputs, twice:\n{}",
+            bench.logs()
+        );
+        bench
     }
 
     fn start_once(tag: &str, pattern: &str, wiring: Wiring) -> Self {
@@ -505,7 +517,7 @@ fn rate_steps(wiring: Wiring) {
         let response: Vec<f64> = truth
             .iter()
             .filter(|s| (start..end).contains(&s.header.publish_mono_ns))
-            .step_by(50)
+            .step_by(10) // vehicle/state comes at the controller's 200 Hz
             .map(|s| s.body_rates[axis])
             .collect();
         eprintln!(

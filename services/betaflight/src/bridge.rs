@@ -395,20 +395,36 @@ fn configure(
         );
     }
     let boxes = m.request(msp::BOXIDS, &[])?;
-    // Each setting is read first and set only where it differs, so that a
-    // board already set up is not written again (its flash, and a user's
-    // saved settings, stay as they are).
-    let mut changed = Vec::<&str>::new();
+    if bf.rc == RcLink::Msp {
+        check_msp_throughput(m, bf.msp_rc_rate_hz)?;
+    }
+    // Every setting is read, and every check made, before the first is set.
+    // Each is set only where it differs, so that a board already set up is
+    // not written again (its flash, and a user's saved settings, stay as
+    // they are); once one is set, the save follows even if a later request
+    // fails, so that what the firmware flies is what it has saved.
+    let mut sets: Vec<(u8, Vec<u8>, &str)> = Vec::new();
     let ranges = m.request(msp::MODE_RANGES, &[])?;
+    let links = match m.request(msp::MODE_RANGES_EXTRA, &[]) {
+        Ok(b) => Some(b),
+        Err(msp::MspError::Refused(_)) => None,
+        Err(e) => return Err(e.into()),
+    };
     for (index, id, channel, name) in [
         (0u8, BOX_ARM, bf.arm_channel, "ARM range"),
         (1, BOX_FAILSAFE, bf.failsafe_channel, "FAILSAFE range"),
     ] {
-        let range = [index, id, channel - 1, 32, 48];
-        let at = 4 * usize::from(index);
-        if ranges.get(at..at + 4) != Some(&range[1..]) {
-            m.request(msp::SET_MODE_RANGE, &range)?;
-            changed.push(name);
+        // Slot, mode, AUX channel, the range's steps (1700–2100 µs), then
+        // the logic (OR) and no link to another mode: a linked slot ignores
+        // its own range.
+        let range = vec![index, id, channel - 1, 32, 48, 0, 0];
+        let (at, at_link) = (4 * usize::from(index), 1 + 3 * usize::from(index));
+        let same_range = ranges.get(at..at + 4) == Some(&range[1..5]);
+        let unlinked = links
+            .as_ref()
+            .is_some_and(|l| l.get(at_link..at_link + 3) == Some(&[id, 0, 0][..]));
+        if !(same_range && unlinked) {
+            sets.push((msp::SET_MODE_RANGE, range, name));
         }
     }
     let mut fs = m.request(msp::FAILSAFE_CONFIG, &[])?;
@@ -420,26 +436,21 @@ fn configure(
     fs[4] = SWITCH_STAGE2;
     fs[7] = 0; // AUTO-LAND
     if fs[..8] != before[..8] {
-        m.request(msp::SET_FAILSAFE_CONFIG, &fs[..8])?;
-        changed.push("failsafe");
+        sets.push((msp::SET_FAILSAFE_CONFIG, fs[..8].to_vec(), "failsafe"));
     }
     // Stage 1 holds the throttle (Betaflight's default drops it to idle).
     // RX-fail channels count in Betaflight's own order: roll, pitch, yaw,
     // throttle (its channel map puts the receiver's AETR there); each is a
-    // mode (1: set) and a value, 1500 µs the neutral stick.
+    // mode (1: HOLD, the last value; 2 would SET a value) and a value in µs,
+    // unused in HOLD (1500 sent, as the Configurator does).
     const HOLD: [u8; 3] = [1, 0xdc, 0x05];
     let rxfail = m.request(msp::RXFAIL_CONFIG, &[])?;
     if rxfail.get(9..12) != Some(&HOLD[..]) {
-        m.request(msp::SET_RXFAIL_CONFIG, &[3, HOLD[0], HOLD[1], HOLD[2]])?;
-        changed.push("rx-fail throttle");
-    }
-    tracing::info!(
-        landing_throttle_us = landing,
-        "Betaflight failsafe: stage 1 holds the sticks' last throttle for {} s, then AUTO-LAND",
-        f64::from(bf.failsafe_delay_ds) / 10.0
-    );
-    if bf.rc == RcLink::Msp {
-        check_msp_throughput(m, bf.msp_rc_rate_hz)?;
+        sets.push((
+            msp::SET_RXFAIL_CONFIG,
+            vec![3, HOLD[0], HOLD[1], HOLD[2]],
+            "rx-fail throttle",
+        ));
     }
     if !bf.pids.is_empty() {
         let mut pids = m.request(msp::PID, &[])?;
@@ -449,19 +460,34 @@ fn configure(
             pids[3 * axis..3 * axis + 3].copy_from_slice(gains);
         }
         if pids != before {
-            m.request(msp::SET_PID, &pids)?;
-            changed.push("rate-loop gains");
+            sets.push((msp::SET_PID, pids, "rate-loop gains"));
         }
         tracing::info!(pids = ?bf.pids, "Betaflight rate-loop gains");
     }
+    tracing::info!(
+        landing_throttle_us = landing,
+        "Betaflight failsafe: stage 1 holds the sticks' last throttle for {} s, then AUTO-LAND",
+        f64::from(bf.failsafe_delay_ds) / 10.0
+    );
+    let mut changed = Vec::<&str>::new();
+    let mut set_all = || -> Result<(), msp::MspError> {
+        for (cmd, payload, name) in &sets {
+            m.request(*cmd, payload)?;
+            changed.push(name);
+        }
+        Ok(())
+    };
+    let set = set_all();
     if changed.is_empty() {
+        set?;
         tracing::info!("{SETTINGS_MATCH}: not written");
     } else {
         // Saved and applied: the failsafe reads its stage 1 length only
         // when the configuration is (re)loaded, as the Configurator's Save
         // does. A flash erase may take seconds on boards with large sectors.
-        m.request_within(msp::EEPROM_WRITE, &[], Duration::from_secs(10))
-            .context("saving the settings (MSP_EEPROM_WRITE; refused while armed)")?;
+        let saved = m.request_within(msp::EEPROM_WRITE, &[], Duration::from_secs(10));
+        set?;
+        saved.context("saving the settings (MSP_EEPROM_WRITE; refused while armed)")?;
         tracing::info!(
             ?changed,
             "Betaflight settings saved and applied (MSP_EEPROM_WRITE)"

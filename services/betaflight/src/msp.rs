@@ -13,6 +13,9 @@ pub const READ_SLICE: Duration = Duration::from_millis(20);
 
 /// `MSP_MODE_RANGES`: the mode activation ranges.
 pub const MODE_RANGES: u8 = 34;
+/// `MSP_MODE_RANGES_EXTRA`: the count, then each mode activation
+/// condition's mode, logic and linked mode.
+pub const MODE_RANGES_EXTRA: u8 = 238;
 /// `MSP_SET_MODE_RANGE`: one mode activation range.
 pub const SET_MODE_RANGE: u8 = 35;
 /// `MSP_FAILSAFE_CONFIG`.
