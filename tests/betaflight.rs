@@ -84,18 +84,18 @@ fn the_mission_flies_through_betaflight_sitl_and_the_learnt_error_falls() {
             (prefix, out, g, lines)
         };
         let first = launch();
-        if firmware_answered(&first.1.join("logs/betaflight-sim.log")) {
+        if firmware_ready(&first.1, "logs/") {
             first
         } else {
-            eprintln!("the SITL never sent motor outputs: the mission is launched once more");
+            eprintln!("the SITL did not come up: the mission is launched once more");
             let prefix = first.0.clone();
             drop(first);
             let left = support::wait_no_processes(&prefix, Duration::from_secs(10));
             assert!(left.is_empty(), "{left:?}");
             let again = launch();
             assert!(
-                firmware_answered(&again.1.join("logs/betaflight-sim.log")),
-                "the SITL never sent motor outputs, twice"
+                firmware_ready(&again.1, "logs/"),
+                "the SITL did not come up, twice"
             );
             again
         }
@@ -174,24 +174,56 @@ fn start_sitl(dir: &Path, prefix: &str, msp_rc: bool) -> Guard {
     )
 }
 
-/// Whether the SITL answered betaflight-sim's sensor packets with motor
-/// packets, from the simulator's log `sim_log`: false once it warns that
-/// none came ([`betaflight::sim::NO_MOTORS_WARNING`]); true when the first
-/// came, or when neither is logged within 20 s (the test then fails on its
-/// own terms).
-fn firmware_answered(sim_log: &Path) -> bool {
-    let end = Instant::now() + Duration::from_secs(20);
+/// Whether the SITL came up, from the logs of betaflight-sim and the
+/// bridge in `dir` (`prefix` before their names): false once either warns
+/// that it did not (no motor packet, [`betaflight::sim::NO_MOTORS_WARNING`];
+/// the boot grace time never ending, [`betaflight::bridge::BOOT_GRACE_WARNING`]);
+/// true once the bridge reports a status whose boot grace time is over, or
+/// when nothing tells within 60 s (the test then fails on its own terms).
+fn firmware_ready(dir: &Path, prefix: &str) -> bool {
+    let read = |name: &str| {
+        let raw =
+            std::fs::read_to_string(dir.join(format!("{prefix}{name}.log"))).unwrap_or_default();
+        strip_ansi(&raw)
+    };
+    let end = Instant::now() + Duration::from_secs(60);
     while Instant::now() < end {
-        let log = std::fs::read_to_string(sim_log).unwrap_or_default();
-        if log.contains("first motor outputs") {
-            return true;
-        }
-        if log.contains(betaflight::sim::NO_MOTORS_WARNING) {
+        let (sim, bridge) = (read("betaflight-sim"), read("betaflight-bridge"));
+        if sim.contains(betaflight::sim::NO_MOTORS_WARNING)
+            || bridge.contains(betaflight::bridge::BOOT_GRACE_WARNING)
+        {
             return false;
+        }
+        let grace_over = bridge
+            .lines()
+            .filter(|l| l.contains("Betaflight status"))
+            .filter_map(|l| l.split("arming_disabled=\"0x").nth(1))
+            .filter_map(|v| u32::from_str_radix(v.split('"').next()?, 16).ok())
+            .any(|flags| flags & betaflight::bridge::BOOT_GRACE_FLAG == 0);
+        if grace_over {
+            return true;
         }
         std::thread::sleep(Duration::from_millis(100));
     }
     true
+}
+
+/// `text` without its terminal colour codes (ESC [ … m).
+fn strip_ansi(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for c in chars.by_ref() {
+                if c == 'm' {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
 }
 
 /// How the bench's bridge reaches the firmware.
@@ -305,25 +337,25 @@ struct Bench {
 }
 
 impl Bench {
-    /// The bench, started once more if the firmware never answered
-    /// betaflight-sim's sensor packets: 2 of 30 starts here, a fault of
-    /// the SITL's start not traced (its arming stays refused for the boot
-    /// grace time, its clock apparently not running, and not one motor
-    /// packet comes). Said on stderr when it happens.
+    /// The bench, started once more if the SITL did not come up
+    /// ([`firmware_ready`]): 3 of about 40 starts here, a fault of the
+    /// SITL's start not traced (its arming stays refused for the boot grace
+    /// time, its clock apparently not running; twice not one motor packet
+    /// came, once one did). Said on stderr when it happens; twice fails.
     fn start(tag: &str, pattern: &str, wiring: Wiring) -> Self {
         let bench = Self::start_once(tag, pattern, wiring);
-        if firmware_answered(&bench.dir.join("betaflight-sim.log")) {
+        if firmware_ready(&bench.dir, "") {
             return bench;
         }
         eprintln!(
-            "the SITL never sent motor outputs: the bench starts once more\n{}",
+            "the SITL did not come up: the bench starts once more\n{}",
             bench.logs()
         );
         drop(bench);
         let bench = Self::start_once(tag, pattern, wiring);
         assert!(
-            firmware_answered(&bench.dir.join("betaflight-sim.log")),
-            "the SITL never sent motor outputs, twice:\n{}",
+            firmware_ready(&bench.dir, ""),
+            "the SITL did not come up, twice:\n{}",
             bench.logs()
         );
         bench

@@ -65,6 +65,16 @@ const GYRO_LSB_PER_DPS: f64 = 16.4;
 /// `ARMING_DISABLED_ARM_SWITCH`: set whenever the switch is up while
 /// another flag refuses arming.
 const ARM_SWITCH_FLAG: u32 = 1 << 28;
+/// `ARMING_DISABLED_BOOT_GRACE_TIME`: set for `pwr_on_arm_grace` (5 s by
+/// default, at most 30 s) after the firmware booted.
+pub const BOOT_GRACE_FLAG: u32 = 1 << 9;
+/// How long after its first status the bridge lets the firmware refuse
+/// arming for its boot grace time before it warns ([`BOOT_GRACE_WARNING`]):
+/// longer than the longest grace time Betaflight allows.
+pub const BOOT_GRACE_WARN_AFTER_S: f64 = 35.0;
+/// The warning when the boot grace time never ends: the firmware's clock is
+/// not running (seen with SITL, whose clock follows the sensor packets).
+pub const BOOT_GRACE_WARNING: &str = "Betaflight still refuses arming for its boot grace time";
 /// `failsafe_switch_mode` STAGE2: the switch starts the landing at once.
 const SWITCH_STAGE2: u8 = 2;
 /// Period of the housekeeping tick (staleness, status, a test pattern's
@@ -736,6 +746,7 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
     }
     let mut last_status = f64::NEG_INFINITY;
     let mut last_seen = Status::default();
+    let (mut first_status_s, mut grace_warned) = (None::<f64>, false);
     let result = loop {
         let wake = waiter.wait(Duration::from_secs(1))?;
         if wake.shutdown() {
@@ -879,6 +890,18 @@ pub fn run(kit: &ServiceKit, pattern: Option<Pattern>) -> anyhow::Result<()> {
                     "Betaflight status"
                 );
                 last_seen = r.status;
+            }
+            if r.last_reply.is_some() {
+                let since = t - *first_status_s.get_or_insert(t);
+                if r.status.arming_disabled & BOOT_GRACE_FLAG != 0
+                    && since > BOOT_GRACE_WARN_AFTER_S
+                    && !grace_warned
+                {
+                    tracing::warn!(
+                        "{BOOT_GRACE_WARNING} {since:.0} s after its first status (pwr_on_arm_grace is at most 30 s): its clock is not running (SITL: its clock follows betaflight-sim's sensor packets; restart it)"
+                    );
+                    grace_warned = true;
+                }
             }
             let has = |bit: Option<u32>| bit.is_some_and(|b| r.status.modes & b != 0);
             out.header = Header::new(out.header.seq + 1, 0, t, f64::NAN);
