@@ -83,22 +83,17 @@ fn the_mission_flies_through_betaflight_sitl_and_the_learnt_error_falls() {
             lines.wait_for("operator keys", Duration::from_secs(60));
             (prefix, out, g, lines)
         };
-        let first = launch();
-        if firmware_ready(&first.1, "logs/") {
-            first
-        } else {
-            eprintln!("the SITL did not come up: the mission is launched once more");
-            let prefix = first.0.clone();
-            drop(first);
-            let left = support::wait_no_processes(&prefix, Duration::from_secs(10));
-            assert!(left.is_empty(), "{left:?}");
-            let again = launch();
-            assert!(
-                firmware_ready(&again.1, "logs/"),
-                "the SITL did not come up, twice"
-            );
-            again
-        }
+        started_until_ready(
+            "mission",
+            launch,
+            |run| firmware_ready(&run.1, "logs/"),
+            |run| {
+                let prefix = run.0.clone();
+                drop(run);
+                let left = support::wait_no_processes(&prefix, Duration::from_secs(10));
+                assert!(left.is_empty(), "{left:?}");
+            },
+        )
     };
     // Nothing arms without the operator: the mission waits in preflight.
     std::thread::sleep(Duration::from_secs(8));
@@ -182,9 +177,7 @@ fn start_sitl(dir: &Path, prefix: &str, msp_rc: bool) -> Guard {
 /// when nothing tells within 60 s (the test then fails on its own terms).
 fn firmware_ready(dir: &Path, prefix: &str) -> bool {
     let read = |name: &str| {
-        let raw =
-            std::fs::read_to_string(dir.join(format!("{prefix}{name}.log"))).unwrap_or_default();
-        strip_ansi(&raw)
+        std::fs::read_to_string(dir.join(format!("{prefix}{name}.log"))).unwrap_or_default()
     };
     let end = Instant::now() + Duration::from_secs(60);
     while Instant::now() < end {
@@ -197,7 +190,8 @@ fn firmware_ready(dir: &Path, prefix: &str) -> bool {
         let grace_over = bridge
             .lines()
             .filter(|l| l.contains("Betaflight status"))
-            .filter_map(|l| l.split("arming_disabled=\"0x").nth(1))
+            // (colour codes between the field's name and its value)
+            .filter_map(|l| l.split("arming_disabled").nth(1)?.split("\"0x").nth(1))
             .filter_map(|v| u32::from_str_radix(v.split('"').next()?, 16).ok())
             .any(|flags| flags & betaflight::bridge::BOOT_GRACE_FLAG == 0);
         if grace_over {
@@ -208,22 +202,23 @@ fn firmware_ready(dir: &Path, prefix: &str) -> bool {
     true
 }
 
-/// `text` without its terminal colour codes (ESC [ … m).
-fn strip_ansi(text: &str) -> String {
-    let mut out = String::with_capacity(text.len());
-    let mut chars = text.chars();
-    while let Some(c) = chars.next() {
-        if c == '\u{1b}' {
-            for c in chars.by_ref() {
-                if c == 'm' {
-                    break;
-                }
-            }
-        } else {
-            out.push(c);
-        }
+/// What `start` started, started once more (after `dispose` of the first)
+/// if the SITL did not come up in it (`ready`); a second such start fails.
+fn started_until_ready<T>(
+    what: &str,
+    start: impl Fn() -> T,
+    ready: impl Fn(&T) -> bool,
+    dispose: impl FnOnce(T),
+) -> T {
+    let first = start();
+    if ready(&first) {
+        return first;
     }
-    out
+    eprintln!("the SITL did not come up: the {what} starts once more");
+    dispose(first);
+    let again = start();
+    assert!(ready(&again), "the SITL did not come up, twice");
+    again
 }
 
 /// How the bench's bridge reaches the firmware.
@@ -343,22 +338,15 @@ impl Bench {
     /// time, its clock apparently not running; twice not one motor packet
     /// came, once one did). Said on stderr when it happens; twice fails.
     fn start(tag: &str, pattern: &str, wiring: Wiring) -> Self {
-        let bench = Self::start_once(tag, pattern, wiring);
-        if firmware_ready(&bench.dir, "") {
-            return bench;
-        }
-        eprintln!(
-            "the SITL did not come up: the bench starts once more\n{}",
-            bench.logs()
-        );
-        drop(bench);
-        let bench = Self::start_once(tag, pattern, wiring);
-        assert!(
-            firmware_ready(&bench.dir, ""),
-            "the SITL did not come up, twice:\n{}",
-            bench.logs()
-        );
-        bench
+        started_until_ready(
+            "bench",
+            || Self::start_once(tag, pattern, wiring),
+            |bench| firmware_ready(&bench.dir, ""),
+            |bench| {
+                eprintln!("{}", bench.logs());
+                drop(bench);
+            },
+        )
     }
 
     fn start_once(tag: &str, pattern: &str, wiring: Wiring) -> Self {
