@@ -40,15 +40,62 @@ pub fn launch_cmd(config: &Path, out: &Path, prefix: &str) -> Command {
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
+/// What every test's folder is named from: `qtest-{tag}-{pid}-{n}`.
+const FOLDER_PREFIX: &str = "qtest-";
+
 /// An iceoryx2 prefix unique to this call (tag, test process id, counter) and
 /// an empty temporary folder of the same name.
+///
+/// The folders stay after the test, so a failure's logs and outputs can be
+/// read; the first call of each test process removes those of test processes
+/// that are gone ([`remove_stale_folders`]), so a run leaves only its own.
 pub fn unique(tag: &str) -> (String, PathBuf) {
+    static SWEEP: std::sync::Once = std::sync::Once::new();
+    SWEEP.call_once(|| {
+        remove_stale_folders(&std::env::temp_dir());
+    });
     let n = COUNTER.fetch_add(1, Ordering::SeqCst);
-    let prefix = format!("qtest-{tag}-{}-{n}", std::process::id());
+    let prefix = format!("{FOLDER_PREFIX}{tag}-{}-{n}", std::process::id());
     let dir = std::env::temp_dir().join(&prefix);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("temp dir");
     (prefix, dir)
+}
+
+/// Removes the test folders in `dir` ([`unique`]'s `qtest-{tag}-{pid}-{n}`)
+/// whose test process is no longer running: those of earlier runs of the
+/// suite. Folders of live processes (this one, or another test binary running
+/// beside it) are kept. Returns how many were removed.
+pub fn remove_stale_folders(dir: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let Some(pid) = name.to_str().and_then(folder_pid) else {
+            continue;
+        };
+        if pid != std::process::id()
+            && !Path::new(&format!("/proc/{pid}")).exists()
+            && entry.file_type().is_ok_and(|t| t.is_dir())
+            && std::fs::remove_dir_all(entry.path()).is_ok()
+        {
+            removed += 1;
+        }
+    }
+    removed
+}
+
+/// The test process id in a folder name of [`unique`], if it is one.
+fn folder_pid(name: &str) -> Option<u32> {
+    let rest = name.strip_prefix(FOLDER_PREFIX)?;
+    let mut fields = rest.rsplit('-');
+    fields.next()?.parse::<u32>().ok()?;
+    let pid = fields.next()?.parse().ok()?;
+    // A tag before the pid, of at least one character.
+    fields.next().filter(|t| !t.is_empty())?;
+    Some(pid)
 }
 
 /// [`unique`], with the configuration `text` written into the folder as
@@ -138,4 +185,49 @@ pub fn ctl(request: &str, prefix: &str, wait_s: u32) -> Output {
         .arg(wait_s.to_string())
         .output()
         .expect("quad-ilc ctl starts")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_the_folders_of_finished_test_processes_are_removed() {
+        let base = std::env::temp_dir().join(format!("qsweep-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&base);
+        std::fs::create_dir_all(&base).unwrap();
+        // A process that has ended (and been reaped): its pid is free.
+        let mut child = Command::new("true").spawn().unwrap();
+        child.wait().unwrap();
+        let gone = child.id();
+        let me = std::process::id();
+        let names = [
+            format!("qtest-pipeline-{gone}-0"),      // removed
+            format!("qtest-closed-stderr-{gone}-3"), // removed: a tag with a dash
+            format!("qtest-mine-{me}-1"),            // this process: kept
+            "qtest-init-1-0".to_string(),            // pid 1 runs: kept
+            format!("qtest-{gone}-0"),               // no tag: not ours, kept
+            format!("other-{gone}-0"),               // not ours, kept
+        ];
+        for n in &names {
+            std::fs::create_dir_all(base.join(n).join("logs")).unwrap();
+        }
+        // A file of that name is not a test folder.
+        std::fs::write(base.join(format!("qtest-file-{gone}-9")), "x").unwrap();
+        assert_eq!(remove_stale_folders(&base), 2);
+        let left: Vec<bool> = names.iter().map(|n| base.join(n).exists()).collect();
+        assert_eq!(left, [false, false, true, true, true, true]);
+        assert!(base.join(format!("qtest-file-{gone}-9")).exists());
+        std::fs::remove_dir_all(&base).unwrap();
+    }
+
+    #[test]
+    fn folder_names_give_their_process_id() {
+        assert_eq!(folder_pid("qtest-bf-rates-27620-0"), Some(27620));
+        assert_eq!(folder_pid("qtest-abort-28083-1"), Some(28083));
+        assert_eq!(folder_pid("qtest-28083-1"), None);
+        assert_eq!(folder_pid("qtest-abort-x-1"), None);
+        assert_eq!(folder_pid("qtest-abort-28083-"), None);
+        assert_eq!(folder_pid("iceoryx2"), None);
+    }
 }
