@@ -47,8 +47,8 @@ const FOLDER_PREFIX: &str = "qtest-";
 /// an empty temporary folder of the same name.
 ///
 /// The folders stay after the test, so a failure's logs and outputs can be
-/// read; the first call of each test process removes those of test processes
-/// that are gone ([`remove_stale_folders`]), so a run leaves only its own.
+/// read; the first call of each test process removes those of earlier runs
+/// ([`remove_stale_folders`]), so the suite leaves only its last run's.
 pub fn unique(tag: &str) -> (String, PathBuf) {
     static SWEEP: std::sync::Once = std::sync::Once::new();
     SWEEP.call_once(|| {
@@ -59,13 +59,21 @@ pub fn unique(tag: &str) -> (String, PathBuf) {
     let dir = std::env::temp_dir().join(&prefix);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("temp dir");
+    // Who ran this test process (cargo): the folder is kept while it runs.
+    let parent = std::os::unix::process::parent_id();
+    std::fs::write(dir.join(RUN_FILE), parent.to_string()).expect("run file");
     (prefix, dir)
 }
 
+/// The file in a test folder with the id of the process that started the
+/// test process (`cargo test`, one per run of the suite).
+const RUN_FILE: &str = ".test-run";
+
 /// Removes the test folders in `dir` ([`unique`]'s `qtest-{tag}-{pid}-{n}`)
-/// whose test process is no longer running: those of earlier runs of the
-/// suite. Folders of live processes (this one, or another test binary running
-/// beside it) are kept. Returns how many were removed.
+/// of earlier runs: those whose test process has ended and whose run (the
+/// process that started it, `cargo test`) has ended too. The folders of the
+/// run in progress, of its earlier test binaries included, are kept. Returns
+/// how many were removed.
 pub fn remove_stale_folders(dir: &Path) -> usize {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return 0;
@@ -76,8 +84,13 @@ pub fn remove_stale_folders(dir: &Path) -> usize {
         let Some(pid) = name.to_str().and_then(folder_pid) else {
             continue;
         };
+        let running = |pid: u32| Path::new(&format!("/proc/{pid}")).exists();
+        let run = std::fs::read_to_string(entry.path().join(RUN_FILE))
+            .ok()
+            .and_then(|t| t.trim().parse::<u32>().ok());
         if pid != std::process::id()
-            && !Path::new(&format!("/proc/{pid}")).exists()
+            && !running(pid)
+            && !run.is_some_and(running)
             && entry.file_type().is_ok_and(|t| t.is_dir())
             && std::fs::remove_dir_all(entry.path()).is_ok()
         {
@@ -208,15 +221,19 @@ mod tests {
             "qtest-init-1-0".to_string(),            // pid 1 runs: kept
             format!("qtest-{gone}-0"),               // no tag: not ours, kept
             format!("other-{gone}-0"),               // not ours, kept
+            format!("qtest-earlier-{gone}-2"),       // its run goes on: kept
+            format!("qtest-old-{gone}-4"),           // its run has ended: removed
         ];
         for n in &names {
             std::fs::create_dir_all(base.join(n).join("logs")).unwrap();
         }
+        std::fs::write(base.join(&names[6]).join(RUN_FILE), me.to_string()).unwrap();
+        std::fs::write(base.join(&names[7]).join(RUN_FILE), gone.to_string()).unwrap();
         // A file of that name is not a test folder.
         std::fs::write(base.join(format!("qtest-file-{gone}-9")), "x").unwrap();
-        assert_eq!(remove_stale_folders(&base), 2);
+        assert_eq!(remove_stale_folders(&base), 3);
         let left: Vec<bool> = names.iter().map(|n| base.join(n).exists()).collect();
-        assert_eq!(left, [false, false, true, true, true, true]);
+        assert_eq!(left, [false, false, true, true, true, true, true, false]);
         assert!(base.join(format!("qtest-file-{gone}-9")).exists());
         std::fs::remove_dir_all(&base).unwrap();
     }
