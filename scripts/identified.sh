@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The identified learner against the paper's (issue 15): every case of
 # launch/identified/*.toml (learning.model = "identified", `paper` vehicle,
-# guard off) and the same flight with the nominal model (learning.model =
+# guard off), the same without the identified learner's trust region, and the
+# same flight with the nominal model (learning.model =
 # "nominal", the configs of launch/section-vi/), on several seeds of the
 # vehicle's noise. Prints a Markdown table; every cell is measured by this run.
 #
@@ -25,24 +26,26 @@ jumps() {
     } END { print "" }'
 }
 
-echo "| case | seed | nominal G (18), γ by (30) | identified Ĝ, γ per harmonic |"
-echo "|---|---|---|---|"
+echo "| case | seed | nominal G (18), γ by (30) | identified Ĝ, γ per harmonic | the same without its trust region |"
+echo "|---|---|---|---|---|"
 for case in fixed lambda09 direct ramp; do
   for seed in "${seeds[@]}"; do
     s=(--set "plant.seed=$seed")
     nominal=$(cell "launch/identified/$case.toml" "${s[@]}" --set 'learning.model="nominal"' --set 'learning.step_size="paper"')
     identified=$(cell "launch/identified/$case.toml" "${s[@]}")
-    echo "| $case | $seed | $nominal | $identified |"
+    unchecked=$(cell "launch/identified/$case.toml" "${s[@]}" --set 'learning.identification.trust_region=false')
+    echo "| $case | $seed | $nominal | $identified | $unchecked |"
   done
 done
 echo
 echo "Ramp: largest ‖E(kΩ0)‖ (cm) of the first iteration after each change of λ (0.75 … 1.0)"
 echo
-echo "| seed | nominal G (18), γ by (30) | identified Ĝ |"
-echo "|---|---|---|"
+echo "| seed | nominal G (18), γ by (30) | identified Ĝ | the same without its trust region |"
+echo "|---|---|---|---|"
 for seed in "${seeds[@]}"; do
   s=(--set "plant.seed=$seed")
   nominal=$(jumps launch/identified/ramp.toml "${s[@]}" --set 'learning.model="nominal"' --set 'learning.step_size="paper"')
   identified=$(jumps launch/identified/ramp.toml "${s[@]}")
-  echo "| $seed | $nominal | $identified |"
+  unchecked=$(jumps launch/identified/ramp.toml "${s[@]}" --set 'learning.identification.trust_region=false')
+  echo "| $seed | $nominal | $identified | $unchecked |"
 done

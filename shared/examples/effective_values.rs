@@ -8,6 +8,10 @@
 //! ```text
 //! cargo run --release -p quad-ilc-core --example effective_values -- launch/identified/ramp.toml
 //! ```
+//!
+//! `--no-trust-region` flies the config with
+//! `learning.identification.trust_region = false` (every step flown as (19)
+//! computes it: larger excursions, so a better excited fit).
 
 use quad_ilc_core::config::Config;
 use quad_ilc_core::experiment::{run_in_process, NoMonitor};
@@ -17,10 +21,14 @@ use quad_ilc_core::sweep::{fit_sweep, frequency_response, SweepConfig};
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    let path = std::env::args()
-        .nth(1)
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let unchecked = args.iter().any(|a| a == "--no-trust-region");
+    let path = args
+        .iter()
+        .find(|a| !a.starts_with("--"))
+        .cloned()
         .unwrap_or_else(|| "launch/identified/ramp.toml".into());
-    match run(&path) {
+    match run(&path, unchecked) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
@@ -29,9 +37,12 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(path: &str) -> Result<(), Box<dyn std::error::Error>> {
+fn run(path: &str, unchecked: bool) -> Result<(), Box<dyn std::error::Error>> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{path}: {e}"))?;
-    let cfg = Config::from_toml(&text, path)?;
+    let mut cfg = Config::from_toml(&text, path)?;
+    if unchecked {
+        cfg.learning.identification.trust_region = false;
+    }
     let maneuver = Maneuver::design(&cfg.maneuver)?;
     let out = run_in_process(&cfg, None, &mut NoMonitor)?;
     let last = out

@@ -76,6 +76,14 @@ pub struct IdentificationConfig {
     /// second-harmonic correction drives the body rates into their bound at
     /// λ ≥ 0.9 and the ramp fails on two seeds of three. 0–32, typically 0–2.
     pub reference_harmonics: usize,
+    /// Each update is held to a trust region checked against Ĝ's own
+    /// prediction ([`crate::trust_region`]): a step after which the error grew
+    /// beyond the noise (`excitation` × √2 × `noise_m`) is rejected and the
+    /// learner steps again, shorter, from the correction it came from. The
+    /// model's test of itself, not the divergence guard (which compares with
+    /// the best iteration over a window, whatever the model predicted).
+    /// `false`: every step of (19) with Ĝ is flown.
+    pub trust_region: bool,
 }
 
 impl Default for IdentificationConfig {
@@ -88,6 +96,7 @@ impl Default for IdentificationConfig {
             max_step: 1.0,
             coupling: 0.3,
             reference_harmonics: 1,
+            trust_region: true,
         }
     }
 }

@@ -22,6 +22,7 @@ use crate::msg::Event;
 use crate::msg::{
     self, Correction, Header, LearnerStatus, PeriodBoundary, SetpointSample, MAX_HARMONICS,
 };
+use crate::trust_region::{Judgement, TrustRegion};
 use crate::validate::{check_range, check_ranges, ConfigError};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use std::f64::consts::PI;
@@ -416,7 +417,9 @@ pub struct IterationRecord {
     pub peak_error_m: f64,
     /// RMS position error over the measured period(s), m.
     pub rms_error_m: f64,
-    /// The divergence guard rolled this iteration's correction back.
+    /// This iteration's correction was rolled back: by the divergence guard,
+    /// or by the identified learner's trust region (it made the error worse
+    /// than the correction before it).
     #[serde(default)]
     pub rolled_back: bool,
     /// The update after this iteration was clipped to the bounds.
@@ -594,6 +597,8 @@ pub struct Learner {
     last_measured: Option<(Spectrum, Spectrum, f64)>,
     /// P*, the Fourier coefficients of the reference (identified model only).
     reference: Option<Spectrum>,
+    /// The identified learner's trust region (`identification.trust_region`).
+    trust: Option<TrustRegion>,
 }
 
 impl Learner {
@@ -620,6 +625,7 @@ impl Learner {
         let n = cfg.harmonics;
         let cfg_model = cfg.model;
         let identification = cfg.identification.clone();
+        let trust_region = identification.trust_region;
         Self {
             cfg,
             schedule,
@@ -651,6 +657,8 @@ impl Learner {
                 .then(|| Identifier::new(identification, axes)),
             last_measured: None,
             reference: None,
+            trust: (cfg_model == LearningModel::Identified && trust_region)
+                .then(TrustRegion::default),
         }
     }
 
@@ -844,8 +852,20 @@ impl Learner {
                 self.reference = Some(r);
             }
         }
+        // The trust region judges the step just flown by what Ĝ predicted of it.
+        let judgement = match (&mut self.trust, &self.identifier) {
+            (Some(tr), Some(id)) => {
+                let c = id.config();
+                let allowance = c.excitation * std::f64::consts::SQRT_2 * c.noise_m;
+                tr.judge(&self.correction, &error, allowance)
+            }
+            _ => Judgement::Accepted,
+        };
         if let Some(id) = &mut self.identifier {
-            // The evidence: what the last change of the set point did to the error.
+            // The evidence: what the last change of the set point did to the
+            // error, a rejected step's too (measured: leaving it out, λ = 1
+            // from zero ends at 5–7 cm instead of 2 cm on two seeds of three;
+            // the estimate needs to see that large steps get less response).
             if let Some((e0, p0, l0)) = &self.last_measured {
                 if *l0 == lambda {
                     let dp = difference(&self.correction, p0);
@@ -883,6 +903,10 @@ impl Learner {
                 .map_or(1.0, |(s, _)| s.guard_step_reduction);
             self.rolled_back_total += 1;
             status.rolled_back_total = self.rolled_back_total;
+            if let Some(tr) = &mut self.trust {
+                // Its accepted point is not where the guard goes back to.
+                tr.reset();
+            }
             self.iteration += 1;
             self.periods_flown = 0;
             status.insert(Event::RolledBack);
@@ -894,6 +918,20 @@ impl Learner {
             };
         }
         self.level_history.push((self.correction.clone(), metric));
+        if let Judgement::Rejected {
+            correction,
+            error: from,
+        } = judgement
+        {
+            // Fly the step again from where it started, shorter.
+            self.correction = correction;
+            error = from;
+            self.last_measured = Some((error.clone(), self.correction.clone(), lambda));
+            self.rolled_back_total += 1;
+            status.rolled_back_total = self.rolled_back_total;
+            status.insert(Event::RolledBack);
+        }
+        let measured_error = error.clone();
         if self.cfg.saturation_rule == SaturationRule::HoldZ
             && status.thrust_saturated_error_share > self.cfg.saturation_dominated_share
         {
@@ -907,6 +945,11 @@ impl Learner {
             Some(id) => {
                 let gammas = id.update(&mut self.correction, &error, omega0, self.step_scale);
                 status.step_size = gammas.iter().flatten().cloned().fold(0.0, f64::max);
+                if let Some(tr) = &mut self.trust {
+                    tr.limit(&before, &mut self.correction, &measured_error, |axis, k| {
+                        id.response(axis, k as f64 * omega0)
+                    });
+                }
             }
             None => update(&mut self.correction, &error, gamma, omega0, &self.axes),
         }
@@ -936,6 +979,9 @@ impl Learner {
             self.level_history.clear();
             // (30)'s index restarts at the new λ, and so does the step.
             self.step_scale = 1.0;
+            if let Some(tr) = &mut self.trust {
+                tr.reset();
+            }
             self.level += 1;
             self.updates_at_level = 0;
             clipped |= self.clip(&self.transfer(&before, lambda, next), next);

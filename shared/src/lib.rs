@@ -15,6 +15,7 @@
 //! | [`fourier`] | (11)–(17) |
 //! | [`learning`] | (18)–(19), (29), (30), Section V-B |
 //! | [`identification`] | Section VIII's outlook: Ĝ identified from the flights, a step size per harmonic |
+//! | [`trust_region`] | the identified learner's check of each update against Ĝ's prediction |
 //! | [`sweep`] | the loop's frequency response measured directly (sinusoidal set points): the reference for the identified Ĝ |
 //! | [`experiment`] | the in-process composition (the reference run) |
 //! | [`mission`] | takeoff, hover, entry, exit, land and abort around the learning, and the run's time limit |
@@ -43,4 +44,5 @@ pub mod observer;
 pub mod rng;
 pub mod rotors;
 pub mod sweep;
+pub mod trust_region;
 pub mod validate;

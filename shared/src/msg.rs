@@ -409,7 +409,9 @@ pub enum Event {
     SpeedChanged = 8,
     /// The experiment's schedule is complete.
     Finished = 16,
-    /// The divergence guard rolled back to the last good correction and reduced the step.
+    /// The divergence guard rolled back to the last good correction and reduced
+    /// the step, or the identified learner's trust region rejected the step
+    /// just flown and stepped again, shorter, from the correction before it.
     RolledBack = 32,
     /// An update was clipped to the correction and flight-volume bounds.
     Clipped = 64,
@@ -476,7 +478,9 @@ pub struct LearnerStatus {
     pub saturated_rates: [u32; 3],
     /// Updates clipped to the correction and flight-volume bounds so far (this run).
     pub clipped_total: u32,
-    /// Rollbacks of the divergence guard so far (this run).
+    /// Rollbacks so far (this run): of the divergence guard, and of the
+    /// identified learner's trust region (a step it rejected, flown again
+    /// shorter from the correction before it; `learning.identification.trust_region`).
     pub rolled_back_total: u32,
     /// 1 if the z-axis update of this iteration was withheld because thrust
     /// saturation dominated its error (`learning.saturation_rule = "hold-z"`).
