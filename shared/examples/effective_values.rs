@@ -11,7 +11,10 @@
 //!
 //! `--no-trust-region` flies the config with
 //! `learning.identification.trust_region = false` (every step flown as (19)
-//! computes it: larger excursions, so a better excited fit).
+//! computes it: larger excursions, so a better excited fit). `--until-lambda
+//! L` takes the last fit measured at λ ≤ L (and sweeps those levels'
+//! frequencies): the loop before the thrust starts to saturate, as linear as
+//! the sweep's hover.
 
 use quad_ilc_core::config::Config;
 use quad_ilc_core::experiment::{run_in_process, NoMonitor};
@@ -23,12 +26,23 @@ use std::process::ExitCode;
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let unchecked = args.iter().any(|a| a == "--no-trust-region");
+    let until = match args.iter().position(|a| a == "--until-lambda") {
+        Some(i) => match args.get(i + 1).and_then(|v| v.parse::<f64>().ok()) {
+            Some(l) => l,
+            None => {
+                eprintln!("error: --until-lambda needs a number");
+                return ExitCode::from(2);
+            }
+        },
+        None => f64::INFINITY,
+    };
     let path = args
         .iter()
-        .find(|a| !a.starts_with("--"))
-        .cloned()
+        .enumerate()
+        .find(|(i, a)| !a.starts_with("--") && (*i == 0 || args[i - 1] != "--until-lambda"))
+        .map(|(_, a)| a.clone())
         .unwrap_or_else(|| "launch/identified/ramp.toml".into());
-    match run(&path, unchecked) {
+    match run(&path, unchecked, until) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
@@ -37,7 +51,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(path: &str, unchecked: bool) -> Result<(), Box<dyn std::error::Error>> {
+fn run(path: &str, unchecked: bool, until: f64) -> Result<(), Box<dyn std::error::Error>> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{path}: {e}"))?;
     let mut cfg = Config::from_toml(&text, path)?;
     if unchecked {
@@ -49,11 +63,14 @@ fn run(path: &str, unchecked: bool) -> Result<(), Box<dyn std::error::Error>> {
         .statuses
         .iter()
         .rev()
-        .find(|s| s.model == 1)
+        .find(|s| s.model == 1 && s.lambda <= until)
         .ok_or("the run has no identified fit (learning.model = \"identified\"?)")?;
     let omega0 = 2.0 * std::f64::consts::PI / maneuver.period();
     let mut omegas: Vec<f64> = Vec::new();
     for level in cfg.experiment.schedule().levels {
+        if level.lambda > until {
+            continue;
+        }
         for k in 1..=cfg.learning.harmonics {
             omegas.push(k as f64 * level.lambda * omega0);
         }

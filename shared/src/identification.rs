@@ -70,11 +70,14 @@ pub struct IdentificationConfig {
     pub coupling: f64,
     /// The transfer (29) to the next λ separates the reference's own lag for
     /// the harmonics k = 0..=this ([`Identifier::transfer_with_reference`]);
-    /// above, plain (29) with the fitted model. Measured on the figure-eight
-    /// (`paper` vehicle, seeds 1–3): 1 cuts the error after a change of λ from
-    /// 12–28 cm to 5–14 cm; 2 cuts it to ≈ 3 cm at λ ≤ 0.85 but its
-    /// second-harmonic correction drives the body rates into their bound at
-    /// λ ≥ 0.9 and the ramp fails on two seeds of three. 0–32, typically 0–2.
+    /// above, plain (29) with the fitted model. It should cover the harmonics
+    /// where the reference has its energy: the figure-eight's x at k = 1, its
+    /// y at k = 2. Measured on it (`paper` vehicle, seeds 1–6, ramp with the
+    /// trust region): the first iteration after a change of λ is 4.2–7.7 cm
+    /// with 1, 1.3–3.7 cm with 2 up to λ = 0.95 (4.2–8.5 cm at λ = 1, where the
+    /// thrust saturation grows and no linear transfer predicts it). Without
+    /// the trust region, 2 drove the body rates into their bound at λ ≥ 0.9
+    /// and the ramp failed on two seeds of three. 0–32, typically 1–3.
     pub reference_harmonics: usize,
     /// Each update is held to a trust region checked against Ĝ's own
     /// prediction ([`crate::trust_region`]): a step after which the error grew
@@ -95,7 +98,7 @@ impl Default for IdentificationConfig {
             excitation: 3.0,
             max_step: 1.0,
             coupling: 0.3,
-            reference_harmonics: 1,
+            reference_harmonics: 2,
             trust_region: true,
         }
     }
