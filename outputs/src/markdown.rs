@@ -374,7 +374,7 @@ pub fn report(
     }
     let _ = writeln!(
         s,
-        "\nRolled back by the divergence guard: {rolled_back} iterations; updates clipped to the bounds: {clipped}. \
+        "\nRolled back (by the divergence guard, or by the identified learner's trust region: a step that made the error worse, flown again shorter): {rolled_back} iterations; updates clipped to the bounds: {clipped}. \
          Saturation: samples with thrust / tilt / ω_x / ω_y / ω_z at their bound (3)–(4) and the share of the squared error \
          accumulated while saturated; *dominated* when that share is above `learning.saturation_dominated_share`."
     );
