@@ -52,6 +52,27 @@ impl Spectrum {
         self.coefficients.len() - 1
     }
 
+    /// `self − other`, coefficient by coefficient (same order N).
+    pub fn minus(&self, other: &Spectrum) -> Spectrum {
+        let mut out = self.clone();
+        for (o, q) in out.coefficients.iter_mut().zip(&other.coefficients) {
+            for axis in 0..3 {
+                o[axis] -= q[axis];
+            }
+        }
+        out
+    }
+
+    /// Euclidean norm over every coefficient and axis, m.
+    pub fn norm(&self) -> f64 {
+        self.coefficients
+            .iter()
+            .flat_map(|c| c.iter())
+            .map(|z| z.norm_sqr())
+            .sum::<f64>()
+            .sqrt()
+    }
+
     /// Euclidean norm over the three axes of |E(kΩ0)|, per harmonic k, m.
     pub fn norms(&self) -> Vec<f64> {
         self.coefficients

@@ -868,8 +868,8 @@ impl Learner {
             // the estimate needs to see that large steps get less response).
             if let Some((e0, p0, l0)) = &self.last_measured {
                 if *l0 == lambda {
-                    let dp = difference(&self.correction, p0);
-                    let de = difference(&error, e0);
+                    let dp = self.correction.minus(p0);
+                    let de = error.minus(e0);
                     id.observe(omega0, &dp, &de);
                 }
             }
@@ -1125,17 +1125,6 @@ impl Learner {
             id.start_from(*fit);
         }
     }
-}
-
-/// `a − b`, coefficient by coefficient.
-fn difference(a: &Spectrum, b: &Spectrum) -> Spectrum {
-    let mut out = a.clone();
-    for (o, q) in out.coefficients.iter_mut().zip(&b.coefficients) {
-        for axis in 0..3 {
-            o[axis] -= q[axis];
-        }
-    }
-    out
 }
 
 /// A correction sample carrying `spectrum` for periods at speed `lambda`.

@@ -10,8 +10,8 @@
 //!
 //! The rule, the classical trust region of model-based optimisation: the
 //! correction ΔP̄ of one update may not exceed a radius (Euclidean norm over
-//! every coefficient and axis, m). After the flight, the error ‖E'‖ is
-//! compared with the error at the point the step was taken from:
+//! every coefficient and axis, [`Spectrum::norm`], m). After the flight, the
+//! error ‖E'‖ is compared with the error at the point the step was taken from:
 //! - **worse** by more than the noise allows: the step is **rejected**; the
 //!   learner goes back to the correction it came from (the same correction
 //!   flown again — its error is known, so the next step is taken from there at
@@ -62,16 +62,6 @@ pub enum Judgement {
     },
 }
 
-/// ‖s‖: the Euclidean norm over every coefficient and axis, m.
-pub fn norm(s: &Spectrum) -> f64 {
-    s.coefficients
-        .iter()
-        .flat_map(|c| c.iter())
-        .map(|z| z.norm_sqr())
-        .sum::<f64>()
-        .sqrt()
-}
-
 impl TrustRegion {
     /// The radius in force, m (`None`: unlimited).
     pub fn radius(&self) -> Option<f64> {
@@ -95,7 +85,7 @@ impl TrustRegion {
     /// (m) is how much ‖E‖ may grow or fall short of the prediction by
     /// noise alone.
     pub fn judge(&mut self, correction: &Spectrum, error: &Spectrum, allowance: f64) -> Judgement {
-        let measured = norm(error);
+        let measured = error.norm();
         let (Some((from_p, from_e, from_norm)), Some((step, predicted, limited))) =
             (self.accepted.take(), self.step.take())
         else {
@@ -136,13 +126,8 @@ impl TrustRegion {
         error: &Spectrum,
         response: impl Fn(usize, usize) -> Complex,
     ) -> bool {
-        let mut delta = after.clone();
-        for (d, b) in delta.coefficients.iter_mut().zip(&before.coefficients) {
-            for axis in 0..3 {
-                d[axis] -= b[axis];
-            }
-        }
-        let size = norm(&delta);
+        let delta = after.minus(before);
+        let size = delta.norm();
         let scale = match self.radius {
             Some(r) if size > r => r / size,
             _ => 1.0,
@@ -161,7 +146,7 @@ impl TrustRegion {
                 predicted.coefficients[k][axis] += response(axis, k) * d[axis] * scale;
             }
         }
-        self.step = Some((size * scale, norm(&predicted), limited));
+        self.step = Some((size * scale, predicted.norm(), limited));
         limited
     }
 }
@@ -178,12 +163,7 @@ mod tests {
 
     /// One update of (19) with unit Ĝ and step γ = 1: after = before − error.
     fn step(tr: &mut TrustRegion, before: &Spectrum, error: &Spectrum) -> (Spectrum, bool) {
-        let mut after = before.clone();
-        for (a, e) in after.coefficients.iter_mut().zip(&error.coefficients) {
-            for axis in 0..3 {
-                a[axis] -= e[axis];
-            }
-        }
+        let mut after = before.minus(error);
         let limited = tr.limit(before, &mut after, error, |_, _| Complex::new(1.0, 0.0));
         (after, limited)
     }
@@ -215,7 +195,7 @@ mod tests {
         // The retry from the accepted point is held to the radius, in (19)'s direction.
         let (retry, limited) = step(&mut tr, &one(0.0), &one(1.0));
         assert!(limited);
-        assert!((norm(&retry) - 0.5).abs() < 1e-12);
+        assert!((retry.norm() - 0.5).abs() < 1e-12);
         assert!(retry.coefficients[1][0].re < 0.0);
     }
 
