@@ -6,8 +6,8 @@
 # "nominal", the configs of launch/section-vi/), on several seeds of the
 # vehicle's noise. Prints a Markdown table; every cell is measured by this run.
 #
-#   scripts/identified.sh            # seeds 1 2 3 (about half a minute in release)
-#   scripts/identified.sh 1 2 3 4 5  # other seeds
+#   scripts/identified.sh            # seeds 1–6 (about a minute in release; the README's table)
+#   scripts/identified.sh 1 2 3      # other seeds
 #
 # Builds and runs only the core crate's example (see its doc for the criteria).
 set -euo pipefail
@@ -15,7 +15,7 @@ cd "$(dirname "$0")/.."
 cargo build --release -q -p quad-ilc-core --example section_vi
 ex=target/release/examples/section_vi
 seeds=("$@")
-[ ${#seeds[@]} -gt 0 ] || seeds=(1 2 3)
+[ ${#seeds[@]} -gt 0 ] || seeds=(1 2 3 4 5 6)
 
 cell() { "$ex" --cell "$@" | cut -f3; }
 # The largest norm (cm) of the first iteration at each new λ of a ramp.
