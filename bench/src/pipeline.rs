@@ -3,16 +3,17 @@
 //! it blocks (`--spin-us`).
 //!
 //! Start-up is the launcher's (consumers first, the usual handshake). The
-//! bench subscribes to the vehicle's state only until the first sample shows
-//! the pipeline is flying, then lets it warm up, measures for the duration,
-//! and stops everything with SIGTERM: each service writes its log as it exits.
+//! bench subscribes to the vehicle's state and the controller's commands only
+//! until they show the loop is closed (the controller's first command),
+//! then lets it warm up, measures for the duration, and stops
+//! everything with SIGTERM: each service writes its log as it exits.
 
 use crate::analysis::ChainLogs;
 use crate::procs::{check, cpu_times, cpu_use, fifo_child, pin_child, sleep_watching, CpuUse};
 use crate::Phase;
 use anyhow::{bail, Context};
 use quad_ilc_core::config::ClockMode;
-use quad_ilc_core::msg::VehicleState;
+use quad_ilc_core::msg::{Command, VehicleState};
 use quad_ilc_kit::latency::{LatencyLog, LatencyRecord};
 use quad_ilc_kit::{topic_options, topics};
 use quad_ilc_launcher::pipeline::service_args;
@@ -30,7 +31,8 @@ pub const PROCESSES: [&str; 5] = [
     "plant-sim",
 ];
 
-/// Longest wait for the first vehicle state.
+/// Longest wait for the loop to close (the first vehicle state and the
+/// controller's first command).
 const START_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// What one pipeline run produced.
@@ -122,29 +124,54 @@ pub fn run(phase: &Phase) -> anyhow::Result<PipelineRun> {
     })
 }
 
-/// Waits for the first vehicle state, then drops the bench's subscriber so
-/// it costs the pipeline nothing while it is measured.
+/// Waits until the loop is closed — the vehicle publishes its state and the
+/// controller a command (it sends one per state estimate it receives, so
+/// every stage of the chain runs) — then drops the bench's subscribers so they cost the
+/// pipeline nothing while it is measured. The vehicle's first state alone is
+/// not enough: a stage that starts late (measured once on a fresh clone: the
+/// observer and the controller 2.4 s after the vehicle) would count the ticks
+/// it never saw as lost in the measurement window.
 fn wait_until_flying(group: &mut Supervisor, prefix: &str) -> anyhow::Result<()> {
     let transport = Transport::new("bench", prefix)?;
     let states = transport.subscriber::<VehicleState>(
         topics::VEHICLE_STATE,
         topic_options(topics::VEHICLE_STATE, ClockMode::RealTime),
     )?;
+    let commands = transport.subscriber::<Command>(
+        topics::COMMAND,
+        topic_options(topics::COMMAND, ClockMode::RealTime),
+    )?;
     let reactor = transport.reactor()?;
     let mut waiter = reactor.waiter();
     waiter.attach(&states)?;
+    waiter.attach(&commands)?;
     let start = Instant::now();
+    let (mut flying, mut closed) = (false, false);
     loop {
         check(group)?;
         let wake = waiter.wait(Duration::from_millis(20))?;
         if wake.shutdown() {
             bail!("interrupted");
         }
-        if states.try_recv()?.is_some() {
+        while states.try_recv()?.is_some() {
+            flying = true;
+        }
+        while commands.try_recv()?.is_some() {
+            closed = true;
+        }
+        if flying && closed {
             return Ok(());
         }
         if start.elapsed() > START_TIMEOUT {
-            bail!("no vehicle state within {} s", START_TIMEOUT.as_secs());
+            bail!(
+                "{} within {} s",
+                if flying {
+                    "no command from the controller"
+                } else {
+                    "no vehicle state"
+                },
+                START_TIMEOUT.as_secs()
+            );
         }
     }
 }
