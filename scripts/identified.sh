@@ -6,7 +6,7 @@
 # "nominal", the configs of launch/section-vi/), on several seeds of the
 # vehicle's noise. Prints a Markdown table; every cell is measured by this run.
 #
-#   scripts/identified.sh            # seeds 1–6 (about a minute in release; the README's table)
+#   scripts/identified.sh            # seeds 1–6 (about half a minute in release; the README's table)
 #   scripts/identified.sh 1 2 3      # a subset, or other seeds
 #
 # Builds and runs only the core crate's example (see its doc for the criteria).

@@ -31,8 +31,7 @@ pub const PROCESSES: [&str; 5] = [
     "plant-sim",
 ];
 
-/// Longest wait for the loop to close (the first vehicle state and the
-/// controller's first command).
+/// Longest wait for the loop to close (the controller's first command).
 const START_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// What one pipeline run produced.
@@ -124,11 +123,11 @@ pub fn run(phase: &Phase) -> anyhow::Result<PipelineRun> {
     })
 }
 
-/// Waits until the loop is closed — the vehicle publishes its state and the
-/// controller a command (it sends one per state estimate it receives, so
-/// every stage of the chain runs) — then drops the bench's subscribers so they cost the
-/// pipeline nothing while it is measured. The vehicle's first state alone is
-/// not enough: a stage that starts late (measured once on a fresh clone: the
+/// Waits until the loop is closed — the controller's first command: it sends
+/// one per state estimate it receives, so every stage of the chain runs —
+/// then drops the bench's subscribers so they cost the pipeline nothing while
+/// it is measured (the vehicle's state is watched only to say which end is
+/// missing on a timeout). The vehicle's first state alone is not enough: a stage that starts late (measured once on a fresh clone: the
 /// observer and the controller 2.4 s after the vehicle) would count the ticks
 /// it never saw as lost in the measurement window.
 fn wait_until_flying(group: &mut Supervisor, prefix: &str) -> anyhow::Result<()> {
@@ -159,7 +158,7 @@ fn wait_until_flying(group: &mut Supervisor, prefix: &str) -> anyhow::Result<()>
         while commands.try_recv()?.is_some() {
             closed = true;
         }
-        if flying && closed {
+        if closed {
             return Ok(());
         }
         if start.elapsed() > START_TIMEOUT {
