@@ -7,6 +7,7 @@
 //! Each launch uses its own iceoryx2 prefix and folder and bounds its time.
 
 use prost_reflect::{DescriptorPool, DynamicMessage, SerializeOptions};
+use quad_ilc_core::corrections::CorrectionsFile;
 use quad_ilc_test_support as support;
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -18,7 +19,7 @@ use support::{assert_clean, Guard};
 const SHORT_FIXED: &str = "[experiment]\nschedule = \"fixed\"\nlambda = 0.7\niterations = 3\n";
 
 /// The CSV files of a recording, and whether each holds one row per control tick.
-const CSV_FILES: [(&str, bool); 7] = [
+const CSV_FILES: [(&str, bool); 8] = [
     ("vehicle_state.csv", true),
     ("mocap.csv", true),
     ("estimate.csv", true),
@@ -26,6 +27,7 @@ const CSV_FILES: [(&str, bool); 7] = [
     ("setpoint.csv", true),
     ("learner_status.csv", false),
     ("corrections.csv", false),
+    ("identification.csv", false),
 ];
 
 fn simulate(config: &Path, out: &Path, extra: &[&str]) -> Output {
@@ -474,11 +476,45 @@ fn the_identified_model_is_saved_with_the_corrections_and_resumed_in_simulate_an
         std::fs::read(dir.join("again/summary.json")).unwrap(),
         std::fs::read(dir.join("launched/summary.json")).unwrap()
     );
+    // The estimates are saved too ([[estimate]]), x, y and z, and a run from
+    // the file continues them: each with at least the observations it had.
+    // Launch saves them from the recording's learner/identification stream,
+    // the same bytes as simulate from the learner in process.
+    let state = |path: &Path| {
+        let text = std::fs::read_to_string(path).unwrap();
+        CorrectionsFile::parse(&text, "corrections.toml")
+            .unwrap()
+            .identification()
+            .expect("an identification state")
+    };
+    let saved = state(Path::new(&file));
+    assert!(saved.estimates.iter().all(|e| !e.is_empty()), "{text}");
+    let most = saved
+        .estimates
+        .iter()
+        .flatten()
+        .map(|e| e.observations)
+        .max();
+    assert!(most >= Some(2), "{most:?}");
+    let again = state(&dir.join("again/corrections.toml"));
+    for (axis, list) in saved.estimates.iter().enumerate() {
+        for e in list {
+            let now = again.estimates[axis].iter().find(|a| a.omega == e.omega);
+            assert!(
+                now.is_some_and(|a| a.observations >= e.observations),
+                "axis {axis} ω {} not resumed",
+                e.omega
+            );
+        }
+    }
+    assert_eq!(
+        std::fs::read(dir.join("again/corrections.toml")).unwrap(),
+        std::fs::read(dir.join("launched/corrections.toml")).unwrap()
+    );
     // The nominal learner writes no model.
     let (_, dir2, nominal) = first_run("out-nomodel", "[experiment]\niterations = 1\n");
-    assert!(!std::fs::read_to_string(&nominal)
-        .unwrap()
-        .contains("[[model]]"));
+    let nominal = std::fs::read_to_string(&nominal).unwrap();
+    assert!(!nominal.contains("[[model]]") && !nominal.contains("[[estimate]]"));
     let _ = std::fs::remove_dir_all(dir2);
     assert_clean(&prefix);
 }

@@ -45,10 +45,12 @@ pub fn load_start(path: &Path, cfg: &Config) -> anyhow::Result<(Correction, Corr
     Ok(quad_ilc_kit::corrections::load_start(path, cfg, &maneuver)?)
 }
 
-/// The closed loop fitted by the run that saved the corrections file `path`
-/// (identified learner), if it carries one.
-pub fn load_model(path: &Path) -> anyhow::Result<Option<[quad_ilc_core::learning::FittedAxis; 3]>> {
-    Ok(quad_ilc_kit::corrections::load_model(path)?)
+/// The identification state (fit and estimates) of the run that saved the
+/// corrections file `path` (identified learner), if it carries one.
+pub fn load_identification(
+    path: &Path,
+) -> anyhow::Result<Option<quad_ilc_core::identification::IdentificationState>> {
+    Ok(quad_ilc_kit::corrections::load_identification(path)?)
 }
 
 /// Parses a `--clock` value: `lockstep` or `real-time` (`realtime`).

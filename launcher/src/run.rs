@@ -470,7 +470,12 @@ fn outputs(
     let mut summary = RecordingSummary::default();
     quad_ilc_recorder::replay::replay(
         &l.out.join(MCAP_FILE),
-        &[Stream::Setpoint, Stream::Status, Stream::Correction],
+        &[
+            Stream::Setpoint,
+            Stream::Status,
+            Stream::Correction,
+            Stream::Identification,
+        ],
         |r| collector.on_recorded(&r),
     )?;
     if let Some((n, lost)) = recorder_report.and_then(recorder_counts) {

@@ -32,10 +32,11 @@ use quad_ilc_core::config::Config;
 use quad_ilc_core::corrections::{self, CorrectionsFile};
 use quad_ilc_core::experiment::{Monitor, TickRecord};
 use quad_ilc_core::fourier::Spectrum;
+use quad_ilc_core::identification::{ChunkAssembler, IdentificationState};
 use quad_ilc_core::learning::{correction_sample, IterationRecord};
 use quad_ilc_core::maneuver::{Maneuver, ManeuverParams};
 use quad_ilc_core::mission::Phase;
-use quad_ilc_core::msg::{Correction, Event, LearnerStatus, SetpointSample};
+use quad_ilc_core::msg::{Correction, Event, IdentificationChunk, LearnerStatus, SetpointSample};
 use quad_ilc_recorder::{Recorded, RecordingSummary};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -214,6 +215,8 @@ pub struct Collector {
     pub finished: bool,
     /// The whole flight at about 20 Hz, for the flight figure.
     pub flight: Vec<FlightSample>,
+    /// The identification state (identified learner), put together from its chunks.
+    pub identification: ChunkAssembler,
 }
 
 /// One sample of [`Collector::flight`]: (time s, set point m, vehicle m).
@@ -274,12 +277,31 @@ impl Collector {
         }
     }
 
+    /// Takes one chunk of the identification state.
+    pub fn on_identification(&mut self, c: &IdentificationChunk) {
+        if !self.finished {
+            self.identification.push(c);
+        }
+    }
+
+    /// The identification state at the end: the last complete one published,
+    /// else the fit of the last measured iteration (a recording without the
+    /// `learner/identification` stream); None for the nominal learner.
+    pub fn final_identification(&self) -> Option<IdentificationState> {
+        if let Some((_, s)) = self.identification.latest() {
+            return Some(s.clone());
+        }
+        let model = self.records.iter().rev().find_map(|r| r.model)?;
+        Some(IdentificationState::of_models(model))
+    }
+
     /// Takes one replayed sample.
     pub fn on_recorded(&mut self, r: &Recorded) {
         match r {
             Recorded::Setpoint(s) => self.on_setpoint(s),
             Recorded::Status(s) => self.on_status(s),
             Recorded::Correction(c) => self.on_correction(c),
+            Recorded::Identification(c) => self.on_identification(c),
             _ => {}
         }
     }
@@ -300,6 +322,9 @@ impl Monitor for Collector {
     }
     fn on_correction(&mut self, c: &Correction) {
         Collector::on_correction(self, c);
+    }
+    fn on_identification(&mut self, c: &IdentificationChunk) {
+        Collector::on_identification(self, c);
     }
 }
 
@@ -326,6 +351,11 @@ impl Monitor for Tee<'_> {
     fn on_correction(&mut self, c: &Correction) {
         for m in &mut self.0 {
             m.on_correction(c);
+        }
+    }
+    fn on_identification(&mut self, c: &IdentificationChunk) {
+        for m in &mut self.0 {
+            m.on_identification(c);
         }
     }
     fn on_transition(&mut self, t: &quad_ilc_core::mission::Transition) {
@@ -390,8 +420,8 @@ pub fn write_outputs(
     let mut written = Vec::new();
     let correction = final_correction(collector, start, info.cfg, &maneuver);
     let path = out.join(corrections::FILE);
-    let model = collector.records.iter().rev().find_map(|r| r.model);
-    let file = CorrectionsFile::new(&correction, &maneuver).with_model(model);
+    let state = collector.final_identification();
+    let file = CorrectionsFile::new(&correction, &maneuver).with_identification(state.as_ref());
     run_folder::write_atomic(&path, file.to_toml().as_bytes())?;
     written.push(path);
     let figs = figures::write_all(&out.join("figures"), info, collector, &maneuver)

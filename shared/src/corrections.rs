@@ -24,6 +24,23 @@
 //! k = 0
 //! re = [0.0, 0.0, 0.0]
 //! im = [0.0, 0.0, 0.0]
+//!
+//! # learning.model = "identified" only: the identification state
+//! [[model]]                  # the fitted closed loop, x, y, z
+//! tau_s = 0.31
+//! zeta = 0.82
+//! delay_s = 0.047
+//! ci = [0.02, 0.05, 0.01]    # ±2σ of tau_s, zeta, delay_s
+//! points = 41
+//!
+//! [[estimate]]               # Ĝ(ω) per axis and frequency, by axis then ω
+//! axis = 0                   # 0 x, 1 y, 2 z
+//! omega_radps = 1.34
+//! re = 0.97
+//! im = -0.21
+//! precision = 180.2          # 1/E|G − Ĝ|²
+//! prior_precision = 11.6
+//! observations = 5
 //! ```
 //!
 //! A file is refused, with a one-line reason naming both maneuvers, when it
@@ -37,7 +54,9 @@
 
 use crate::config::Config;
 use crate::experiment::{check_corrections, prepare_start};
+use crate::identification::{Estimate, IdentificationState};
 use crate::maneuver::{Maneuver, ManeuverParams};
+use crate::math::Complex;
 use crate::msg::{Correction, MAX_HARMONICS};
 use crate::validate::ConfigError;
 use serde::{Deserialize, Serialize};
@@ -136,6 +155,32 @@ pub struct CorrectionsFile {
     /// of the nominal model. Absent for the nominal learner.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model: Option<Vec<crate::learning::FittedAxis>>,
+    /// `learning.model = "identified"`: the estimates Ĝ(ω) of that run
+    /// (`[[estimate]]` tables, by axis, then frequency). A run started from
+    /// the file resumes them, with their precision and observations. Empty
+    /// for the nominal learner (and in files that saved only the fit).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub estimate: Vec<SavedEstimate>,
+}
+
+/// One estimate Ĝ(ω) of the identification state (`[[estimate]]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SavedEstimate {
+    /// Axis: 0 x, 1 y, 2 z.
+    pub axis: u32,
+    /// Frequency ω, rad/s.
+    pub omega_radps: f64,
+    /// Real part of Ĝ(ω).
+    pub re: f64,
+    /// Imaginary part of Ĝ(ω).
+    pub im: f64,
+    /// Precision 1/E|G − Ĝ|².
+    pub precision: f64,
+    /// The prior's precision (the floor of `precision`).
+    pub prior_precision: f64,
+    /// Observations the estimate took.
+    pub observations: u32,
 }
 
 impl CorrectionsFile {
@@ -161,19 +206,47 @@ impl CorrectionsFile {
                 })
                 .collect(),
             model: None,
+            estimate: Vec::new(),
         }
     }
 
-    /// The same file with the fitted closed loop `model` (x, y, z).
-    pub fn with_model(mut self, model: Option<[crate::learning::FittedAxis; 3]>) -> Self {
-        self.model = model.map(|m| m.to_vec());
+    /// The same file with the identification state `state` (the fitted
+    /// closed loop and the estimates).
+    pub fn with_identification(mut self, state: Option<&IdentificationState>) -> Self {
+        self.model = state.map(|s| s.models.to_vec());
+        self.estimate = state.map_or_else(Vec::new, |s| {
+            (0..3)
+                .flat_map(|axis| {
+                    s.estimates[axis].iter().map(move |e| SavedEstimate {
+                        axis: axis as u32,
+                        omega_radps: e.omega,
+                        re: e.g.re,
+                        im: e.g.im,
+                        precision: e.precision,
+                        prior_precision: e.prior_precision,
+                        observations: e.observations,
+                    })
+                })
+                .collect()
+        });
         self
     }
 
-    /// The fitted closed loop it carries, if any.
-    pub fn fitted_model(&self) -> Option<[crate::learning::FittedAxis; 3]> {
+    /// The identification state it carries, if any (a file with `[[model]]`
+    /// and no `[[estimate]]` gives the fit without estimates).
+    pub fn identification(&self) -> Option<IdentificationState> {
         let m = self.model.as_ref()?;
-        Some([m[0], m[1], m[2]])
+        let mut state = IdentificationState::of_models([m[0], m[1], m[2]]);
+        for e in &self.estimate {
+            state.estimates[e.axis as usize].push(Estimate {
+                omega: e.omega_radps,
+                g: Complex::new(e.re, e.im),
+                precision: e.precision,
+                prior_precision: e.prior_precision,
+                observations: e.observations,
+            });
+        }
+        Some(state)
     }
 
     /// The correction sample it holds.
@@ -254,19 +327,27 @@ impl CorrectionsFile {
             return Err(format_error("non-finite coefficient or λ".into()));
         }
         if let Some(model) = &file.model {
-            let sane = |f: &crate::learning::FittedAxis| {
-                f.tau_s.is_finite()
-                    && f.tau_s > 0.0
-                    && f.zeta.is_finite()
-                    && f.zeta > 0.0
-                    && f.delay_s.is_finite()
-                    && f.delay_s >= 0.0
-                    && f.ci.iter().all(|c| !c.is_nan() && *c >= 0.0)
-            };
-            if model.len() != 3 || !model.iter().all(sane) {
+            if model.len() != 3 || !model.iter().all(|m| m.is_sane()) {
                 return Err(format_error(
                     "expected three [[model]] tables (x, y, z) with positive finite tau_s and zeta and a delay_s ≥ 0".into(),
                 ));
+            }
+        }
+        if !file.estimate.is_empty() {
+            if file.model.is_none() {
+                return Err(format_error(
+                    "[[estimate]] tables without the three [[model]] tables".into(),
+                ));
+            }
+            if file.estimate.iter().any(|e| e.axis > 2)
+                || file.estimate.windows(2).any(|w| w[1].axis < w[0].axis)
+            {
+                return Err(format_error(
+                    "[[estimate]] axis must be 0, 1 or 2, in order".into(),
+                ));
+            }
+            if let Some(Err(reason)) = file.identification().map(|s| s.validate()) {
+                return Err(format_error(format!("[[estimate]]: {reason}")));
             }
         }
         Ok(file)
@@ -363,11 +444,13 @@ mod tests {
             points: 11,
         };
         let model = [axis(0.0), axis(0.01), axis(0.02)];
-        let file =
-            CorrectionsFile::new(&sample(&cfg, &maneuver), &maneuver).with_model(Some(model));
+        let state = IdentificationState::of_models(model);
+        let file = CorrectionsFile::new(&sample(&cfg, &maneuver), &maneuver)
+            .with_identification(Some(&state));
         let text = file.to_toml();
+        assert!(!text.contains("[[estimate]]"));
         let back = CorrectionsFile::parse(&text, "c.toml").unwrap();
-        assert_eq!(back.fitted_model(), Some(model));
+        assert_eq!(back.identification(), Some(state));
         // Two tables, or a negative delay: refused in one line.
         let first = text.find("[[model]]").unwrap();
         let (_, rest) = text[first..].split_once("\n[[model]]").unwrap();
@@ -385,7 +468,48 @@ mod tests {
         // Without a model the file has none.
         let plain = CorrectionsFile::new(&sample(&cfg, &maneuver), &maneuver);
         assert!(!plain.to_toml().contains("[[model]]"));
-        assert_eq!(plain.fitted_model(), None);
+        assert_eq!(plain.identification(), None);
+    }
+
+    #[test]
+    fn the_estimates_read_back_exactly_and_broken_ones_are_refused() {
+        let cfg = Config::default();
+        let maneuver = Maneuver::design(&cfg.maneuver).unwrap();
+        let nominal = crate::learning::FittedAxis::nominal(cfg.controller.axes()[0]);
+        let mut state = IdentificationState::of_models([nominal; 3]);
+        for (axis, list) in state.estimates.iter_mut().enumerate() {
+            for i in 0..(5 + axis) {
+                list.push(Estimate {
+                    omega: 1.913 / 3.0 * i as f64,
+                    g: Complex::new(1.0 / (1.0 + i as f64 / 7.0), -0.1 * i as f64 / 3.0),
+                    precision: 100.0 / 3.0 + i as f64,
+                    prior_precision: 100.0 / 3.0,
+                    observations: i as u32,
+                });
+            }
+        }
+        let file = CorrectionsFile::new(&sample(&cfg, &maneuver), &maneuver)
+            .with_identification(Some(&state));
+        let text = file.to_toml();
+        assert_eq!(text.matches("[[estimate]]").count(), 5 + 6 + 7);
+        let back = CorrectionsFile::parse(&text, "c.toml").unwrap();
+        assert_eq!(back, file);
+        assert_eq!(back.identification(), Some(state));
+        // A precision below the prior's: refused in one line, naming the estimate.
+        let broken = text.replacen("precision = 33.333333333333336", "precision = 3.0", 1);
+        assert_ne!(broken, text);
+        let e = CorrectionsFile::parse(&broken, "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("estimate of x") && !e.contains('\n'), "{e}");
+        // Estimates without the model they belong to.
+        let start = text.find("[[model]]").unwrap();
+        let end = text.find("[[estimate]]").unwrap();
+        let orphan = format!("{}{}", &text[..start], &text[end..]);
+        let e = CorrectionsFile::parse(&orphan, "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("without the three [[model]]"), "{e}");
     }
 
     #[test]

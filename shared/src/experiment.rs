@@ -27,8 +27,8 @@ use crate::mission::{
 use crate::mocap::MocapSim;
 use crate::msg::Event;
 use crate::msg::{
-    self, Command, Correction, Header, LearnerStatus, MocapSample, PeriodBoundary, SetpointSample,
-    StateEstimate, VehicleState,
+    self, Command, Correction, Header, IdentificationChunk, LearnerStatus, MocapSample,
+    PeriodBoundary, SetpointSample, StateEstimate, VehicleState,
 };
 use crate::observer::Observer;
 use crate::validate::ConfigError;
@@ -458,6 +458,10 @@ pub trait Monitor {
     fn on_status(&mut self, _status: &LearnerStatus) {}
     /// Called for every correction the learner publishes.
     fn on_correction(&mut self, _correction: &Correction) {}
+    /// Called for every chunk of the identification state the learner
+    /// publishes (`learning.model = "identified"`), after the period's
+    /// correction and before its status.
+    fn on_identification(&mut self, _chunk: &IdentificationChunk) {}
     /// Called at every change of flight phase, before the tick's record.
     fn on_transition(&mut self, _transition: &Transition) {}
     /// Asked before every tick: `true` ends the run there, in the air (the
@@ -550,12 +554,12 @@ pub fn run_in_process(
     run_in_process_with(cfg, start, None, monitor)
 }
 
-/// [`run_in_process`], the identified learner starting from the fitted model
-/// `model` (saved with the start correction) when given.
+/// [`run_in_process`], the identified learner starting from the
+/// identification state `model` (saved with the start correction) when given.
 pub fn run_in_process_with(
     cfg: &Config,
     start: Option<&Correction>,
-    model: Option<&[crate::learning::FittedAxis; 3]>,
+    model: Option<&crate::identification::IdentificationState>,
     monitor: &mut dyn Monitor,
 ) -> Result<RunOutput, ExperimentError> {
     cfg.validate()?;
@@ -621,6 +625,9 @@ pub fn run_in_process_with(
                 monitor.on_correction(&c);
                 controller.install(&c)?;
                 out.final_correction = c;
+            }
+            for chunk in &verdict.identification {
+                monitor.on_identification(chunk);
             }
             controller.on_status(&verdict.status);
             monitor.on_status(&verdict.status);

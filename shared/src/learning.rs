@@ -15,12 +15,13 @@
 
 use crate::dynamics::AxisDynamics;
 use crate::fourier::{decompose, Spectrum};
-use crate::identification::{IdentificationConfig, Identifier};
+use crate::identification::{IdentificationConfig, IdentificationState, Identifier};
 use crate::maneuver::Maneuver;
 use crate::math::{Complex, Vec3};
 use crate::msg::Event;
 use crate::msg::{
-    self, Correction, Header, LearnerStatus, PeriodBoundary, SetpointSample, MAX_HARMONICS,
+    self, Correction, Header, IdentificationChunk, LearnerStatus, PeriodBoundary, SetpointSample,
+    MAX_HARMONICS,
 };
 use crate::trust_region::{Judgement, TrustRegion};
 use crate::validate::{check_range, check_ranges, ConfigError};
@@ -484,6 +485,9 @@ pub struct Verdict {
     pub status: LearnerStatus,
     /// A new correction, applying from the next period.
     pub correction: Option<Correction>,
+    /// `learning.model = "identified"`, a measured period: the identification
+    /// state after its evidence, to publish before the status (else empty).
+    pub identification: Vec<IdentificationChunk>,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -746,6 +750,17 @@ impl Learner {
 
     /// Concludes the period that ended at `b`.
     pub fn on_period_end(&mut self, b: &PeriodBoundary) -> Verdict {
+        let mut verdict = self.period_end(b);
+        if let Some(id) = &self.identifier {
+            if verdict.status.has(Event::Measured) {
+                let s = &verdict.status;
+                verdict.identification = id.state().chunks(s.iteration, s.header);
+            }
+        }
+        verdict
+    }
+
+    fn period_end(&mut self, b: &PeriodBoundary) -> Verdict {
         let mut status = self.status(b.ended_period, b.boundary_time_s);
         status.header.tick = b.header.tick;
         let acc = if self.acc.period == Some(b.ended_period) {
@@ -764,6 +779,7 @@ impl Learner {
             return Verdict {
                 status,
                 correction: None,
+                identification: Vec::new(),
             };
         }
         self.periods_flown += 1;
@@ -776,6 +792,7 @@ impl Learner {
             return Verdict {
                 status,
                 correction: None,
+                identification: Vec::new(),
             };
         }
         // Measure this period.
@@ -800,6 +817,7 @@ impl Learner {
             return Verdict {
                 status,
                 correction: None,
+                identification: Vec::new(),
             };
         };
         for (_, e) in &acc.errors {
@@ -816,6 +834,7 @@ impl Learner {
             return Verdict {
                 status,
                 correction: None,
+                identification: Vec::new(),
             };
         }
         // A complete measurement of iteration `self.iteration`.
@@ -892,6 +911,7 @@ impl Learner {
             return Verdict {
                 status,
                 correction: None,
+                identification: Vec::new(),
             };
         }
         let metric = max_norm(&error.norms());
@@ -915,6 +935,7 @@ impl Learner {
             return Verdict {
                 status,
                 correction: Some(correction),
+                identification: Vec::new(),
             };
         }
         self.level_history.push((self.correction.clone(), metric));
@@ -999,6 +1020,7 @@ impl Learner {
         Verdict {
             status,
             correction: Some(correction),
+            identification: Vec::new(),
         }
     }
 
@@ -1117,12 +1139,13 @@ impl Learner {
         self.correction = spectrum_of(c);
     }
 
-    /// Starts the identified model from a fit saved with a correction (the
-    /// corrections file's `[[model]]`): the priors of every frequency come
-    /// from it. Nothing happens for the nominal model.
-    pub fn start_model(&mut self, fit: &[FittedAxis; 3]) {
+    /// Starts the identified model from the state saved with a correction
+    /// (the corrections file's `[[model]]` and `[[estimate]]`; it must be
+    /// valid, [`IdentificationState::validate`]). Nothing happens for the
+    /// nominal model.
+    pub fn start_model(&mut self, state: &IdentificationState) {
         if let Some(id) = &mut self.identifier {
-            id.start_from(*fit);
+            id.start_from(state);
         }
     }
 }

@@ -392,6 +392,103 @@ impl Default for Correction {
     }
 }
 
+/// Estimates Ĝ(ω) one [`IdentificationChunk`] carries at most.
+pub const IDENTIFICATION_CHUNK: usize = 32;
+
+/// Part of the identified closed loop of one axis (`learning.model =
+/// "identified"`, [`crate::identification`]), published by `learner` after
+/// each measured iteration, before that period's [`LearnerStatus`].
+///
+/// An axis's estimates, sorted by frequency, travel in chunks of at most
+/// [`IDENTIFICATION_CHUNK`]: estimates `first .. first + count` of `total`
+/// (one chunk with `total = 0` for an axis without any). The chunks of x, y
+/// and z with the same `iteration` are the whole identification state, with
+/// the axis's fit repeated in each; the run's `corrections.toml` saves the
+/// last complete one (`[[estimate]]` tables).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("quad_ilc::IdentificationChunk.v1")]
+pub struct IdentificationChunk {
+    /// Header; `tick` is the period boundary's (that of the status after it).
+    pub header: Header,
+    /// Learning iteration whose measurement the estimates include.
+    pub iteration: u64,
+    /// Axis: 0 x, 1 y, 2 z.
+    pub axis: u32,
+    /// Index of this chunk's first estimate among the axis's.
+    pub first: u32,
+    /// Estimates in this chunk, 0..=[`IDENTIFICATION_CHUNK`].
+    pub count: u32,
+    /// Estimates of the axis in all chunks of this iteration.
+    pub total: u32,
+    /// Frequency ω of each estimate, rad/s (0: the DC term), increasing.
+    pub omega_radps: [f64; IDENTIFICATION_CHUNK],
+    /// Real part of Ĝ(ω) (set point to position, dimensionless; ≈ 1 at low ω).
+    pub g_re: [f64; IDENTIFICATION_CHUNK],
+    /// Imaginary part of Ĝ(ω).
+    pub g_im: [f64; IDENTIFICATION_CHUNK],
+    /// Precision of Ĝ(ω), 1/E|G − Ĝ|² (dimensionless; ≈ 10–10⁴).
+    pub precision: [f64; IDENTIFICATION_CHUNK],
+    /// The prior's precision at ω, the floor of `precision`.
+    pub prior_precision: [f64; IDENTIFICATION_CHUNK],
+    /// Observations the estimate took.
+    pub observations: [u32; IDENTIFICATION_CHUNK],
+    /// The axis's fitted time constant τ, s (nominal before a fit; ≈ 0.2–0.5).
+    pub model_tau_s: f64,
+    /// The axis's fitted damping ratio ζ (≈ 0.5–1.2).
+    pub model_zeta: f64,
+    /// The axis's fitted pure delay d, s (≈ 0–0.1).
+    pub model_delay_s: f64,
+    /// ±2σ half-widths of (τ s, ζ, d s); 0 while not fitted.
+    pub model_ci: [f64; 3],
+    /// Estimates the fit used (0: the nominal model, not fitted).
+    pub model_points: u32,
+    /// Reserved, 0.
+    pub reserved: u32,
+}
+
+impl Default for IdentificationChunk {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            iteration: 0,
+            axis: 0,
+            first: 0,
+            count: 0,
+            total: 0,
+            omega_radps: [0.0; IDENTIFICATION_CHUNK],
+            g_re: [0.0; IDENTIFICATION_CHUNK],
+            g_im: [0.0; IDENTIFICATION_CHUNK],
+            precision: [0.0; IDENTIFICATION_CHUNK],
+            prior_precision: [0.0; IDENTIFICATION_CHUNK],
+            observations: [0; IDENTIFICATION_CHUNK],
+            model_tau_s: 0.0,
+            model_zeta: 0.0,
+            model_delay_s: 0.0,
+            model_ci: [0.0; 3],
+            model_points: 0,
+            reserved: 0,
+        }
+    }
+}
+
+impl IdentificationChunk {
+    /// Checks what a consumer relies on: axis 0–2, `count` within the chunk
+    /// and `first + count` within `total`.
+    pub fn validate(&self) -> Result<(), Malformed> {
+        if self.axis > 2 {
+            return Err(Malformed("axis is not 0, 1 or 2"));
+        }
+        if self.count as usize > IDENTIFICATION_CHUNK {
+            return Err(Malformed("count exceeds IDENTIFICATION_CHUNK"));
+        }
+        if self.first as u64 + self.count as u64 > self.total as u64 {
+            return Err(Malformed("first + count exceeds total"));
+        }
+        Ok(())
+    }
+}
+
 /// Something that happened in a period, as reported by a [`LearnerStatus`].
 ///
 /// On the wire the events of a period are the bit set `LearnerStatus::events`
@@ -635,6 +732,28 @@ mod tests {
         assert_eq!(offset_of!(LearnerStatus, model_tau_s), v3 + 16);
         assert_eq!(size_of::<LearnerStatus>(), v3 + 16 + 18 * 8);
         assert_eq!(size_of::<SetpointSample>() % 8, 0);
+    }
+
+    #[test]
+    fn identification_chunk_has_no_padding() {
+        let arrays = offset_of!(IdentificationChunk, omega_radps);
+        assert_eq!(arrays, size_of::<Header>() + 8 + 16);
+        let fit = offset_of!(IdentificationChunk, model_tau_s);
+        assert_eq!(fit, arrays + IDENTIFICATION_CHUNK * (5 * 8 + 4));
+        assert_eq!(size_of::<IdentificationChunk>(), fit + 6 * 8 + 8);
+        let bad = IdentificationChunk {
+            first: 30,
+            count: 3,
+            total: 32,
+            ..IdentificationChunk::default()
+        };
+        assert!(bad.validate().unwrap_err().0.contains("total"));
+        let axis = IdentificationChunk {
+            axis: 3,
+            ..IdentificationChunk::default()
+        };
+        assert!(axis.validate().is_err());
+        assert_eq!(IdentificationChunk::default().validate(), Ok(()));
     }
 
     #[test]

@@ -194,3 +194,95 @@ fn the_fitted_delay_and_time_constants_match_a_direct_sweep_of_the_loop() {
         }
     }
 }
+
+/// Puts the identification chunks of a run together, as the recorder's
+/// reader (`Collector`) does.
+#[derive(Default)]
+struct Chunks {
+    assembler: quad_ilc_core::identification::ChunkAssembler,
+    count: usize,
+}
+
+impl quad_ilc_core::experiment::Monitor for Chunks {
+    fn on_identification(&mut self, c: &quad_ilc_core::msg::IdentificationChunk) {
+        self.assembler.push(c);
+        self.count += 1;
+    }
+}
+
+#[test]
+fn the_identification_state_travels_whole_and_a_run_from_its_file_resumes_it() {
+    use quad_ilc_core::corrections::CorrectionsFile;
+    use quad_ilc_core::experiment::run_in_process_with;
+    use quad_ilc_core::maneuver::Maneuver;
+
+    let mut cfg = launch_config("identified/fixed");
+    cfg.experiment.iterations = 6;
+    let mut chunks = Chunks::default();
+    let first = run_in_process_with(&cfg, None, None, &mut chunks).unwrap();
+    // The chunks after the last measured iteration are the identifier's end state.
+    let (_, state) = chunks.assembler.latest().expect("a complete state");
+    assert_eq!(state.estimates, first.estimates);
+    assert!(state.estimates.iter().all(|e| !e.is_empty()));
+    assert!(chunks.count >= 3 * first.records.len());
+    let fit = first.records.last().unwrap().model.unwrap();
+    assert_eq!(state.models, fit);
+    // Saved and read back: the same bits.
+    let maneuver = Maneuver::design(&cfg.maneuver).unwrap();
+    let file =
+        CorrectionsFile::new(&first.final_correction, &maneuver).with_identification(Some(state));
+    let back = CorrectionsFile::parse(&file.to_toml(), "c.toml").unwrap();
+    let saved = back.identification().unwrap();
+    assert_eq!(&saved, state);
+    saved.validate().unwrap();
+
+    // A run from the file continues the estimates: every one it saved is there
+    // with at least its observations (a fresh start has at most one per
+    // iteration of its own), and the fit is taken before any evidence.
+    let mut next_cfg = cfg.clone();
+    next_cfg.experiment.iterations = 2;
+    let start = back.start_for(&next_cfg, &maneuver, "c.toml").unwrap();
+    let resumed = run_in_process_with(
+        &next_cfg,
+        Some(&start),
+        Some(&saved),
+        &mut quad_ilc_core::experiment::NoMonitor,
+    )
+    .unwrap();
+    let fresh = run_in_process_with(
+        &next_cfg,
+        Some(&start),
+        Some(&quad_ilc_core::identification::IdentificationState::of_models(saved.models)),
+        &mut quad_ilc_core::experiment::NoMonitor,
+    )
+    .unwrap();
+    assert_eq!(resumed.records[0].model, Some(saved.models));
+    let most = |out: &quad_ilc_core::experiment::RunOutput| {
+        out.estimates
+            .iter()
+            .flatten()
+            .map(|e| e.observations)
+            .max()
+            .unwrap_or(0)
+    };
+    assert!(
+        most(&first) > most(&fresh),
+        "{} {}",
+        most(&first),
+        most(&fresh)
+    );
+    for axis in 0..3 {
+        for e in &saved.estimates[axis] {
+            let now = resumed.estimates[axis]
+                .iter()
+                .find(|r| r.omega == e.omega)
+                .unwrap_or_else(|| panic!("axis {axis} lost ω = {}", e.omega));
+            assert!(
+                now.observations >= e.observations,
+                "axis {axis} ω {}",
+                e.omega
+            );
+            assert!(now.precision >= e.prior_precision);
+        }
+    }
+}

@@ -2,7 +2,7 @@
 
 use quad_ilc_core::config::Config;
 use quad_ilc_core::corrections::{CorrectionsError, CorrectionsFile};
-use quad_ilc_core::learning::FittedAxis;
+use quad_ilc_core::identification::IdentificationState;
 use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::msg::Correction;
 use quad_ilc_core::validate::ConfigError;
@@ -34,11 +34,12 @@ pub fn start_from(
         .transpose()
 }
 
-/// The closed loop fitted by the run that saved `path` (identified learner),
-/// if the file carries one. Errors are configuration errors (exit 2).
-pub fn load_model(path: &Path) -> Result<Option<[FittedAxis; 3]>, ConfigError> {
+/// The identification state of the run that saved `path` (identified
+/// learner: its fit and estimates), if the file carries one. Errors are
+/// configuration errors (exit 2).
+pub fn load_identification(path: &Path) -> Result<Option<IdentificationState>, ConfigError> {
     load(path)
-        .map(|f| f.fitted_model())
+        .map(|f| f.identification())
         .map_err(CorrectionsError::into_config_error)
 }
 

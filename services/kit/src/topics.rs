@@ -12,6 +12,7 @@
 //! | `setpoint` | [`SetpointSample`] | controller → learner | control rate |
 //! | `period` | [`PeriodBoundary`] | controller → learner | once per period |
 //! | `correction` | [`Correction`] | learner → controller | once per iteration |
+//! | `learner/identification` | [`IdentificationChunk`] | learner → recorder | per measured iteration, a few chunks (identified model) |
 //! | `learner/status` | [`LearnerStatus`] | learner → controller, launcher | once per period |
 //! | `correction/active` | [`Correction`] | controller → learner (latest value) | once per period |
 //! | `mission/status` | [`MissionStatus`] | controller → launcher, recorder | at each phase change |
@@ -19,8 +20,8 @@
 
 use quad_ilc_core::config::ClockMode;
 use quad_ilc_core::msg::{
-    Command, Correction, LearnerStatus, MissionStatus, MocapSample, OperatorRequest,
-    PeriodBoundary, SetpointSample, StateEstimate, VehicleLink, VehicleState,
+    Command, Correction, IdentificationChunk, LearnerStatus, MissionStatus, MocapSample,
+    OperatorRequest, PeriodBoundary, SetpointSample, StateEstimate, VehicleLink, VehicleState,
 };
 use quad_ilc_transport::{Overflow, Topic, TopicOptions};
 use std::time::Duration;
@@ -43,6 +44,9 @@ pub const PERIOD: Topic<PeriodBoundary> = Topic::new("period");
 pub const CORRECTION: Topic<Correction> = Topic::new("correction");
 /// The learner's verdict on each period.
 pub const LEARNER_STATUS: Topic<LearnerStatus> = Topic::new("learner/status");
+/// The identification state after each measured iteration, in chunks
+/// (`learning.model = "identified"`).
+pub const IDENTIFICATION: Topic<IdentificationChunk> = Topic::new("learner/identification");
 /// The correction in force, from the controller at each period boundary (latest value).
 pub const ACTIVE_CORRECTION: Topic<Correction> = Topic::new("correction/active");
 
@@ -85,7 +89,13 @@ fn options_by_name(name: &str, clock: ClockMode) -> TopicOptions {
         control_to_side.with_buffer_size(8192)
     } else if [PERIOD.name(), MISSION_STATUS.name()].contains(&name) {
         control_to_side.with_buffer_size(256)
-    } else if [CORRECTION.name(), LEARNER_STATUS.name()].contains(&name) {
+    } else if [
+        CORRECTION.name(),
+        LEARNER_STATUS.name(),
+        IDENTIFICATION.name(),
+    ]
+    .contains(&name)
+    {
         // From the learner: it may wait for its consumers, the loop never does.
         lossless.with_buffer_size(256)
     } else {
@@ -115,6 +125,7 @@ mod tests {
         for clock in [ClockMode::Lockstep, ClockMode::RealTime] {
             assert!(blocking(options(LEARNER_STATUS, clock)));
             assert!(blocking(options(CORRECTION, clock)));
+            assert!(blocking(options(IDENTIFICATION, clock)));
             assert!(blocking(options(OPERATOR, clock)));
             assert_eq!(options(ACTIVE_CORRECTION, clock), TopicOptions::latest());
         }

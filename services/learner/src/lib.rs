@@ -3,7 +3,8 @@
 //!
 //! It consumes the controller's set-point samples and period boundaries and
 //! publishes, per period, a status (and, when an iteration completes, a new
-//! correction before it). It runs beside the control loop and never blocks it.
+//! correction before it; with the identified model, after each measured
+//! iteration, the identification state between the two). It runs beside the control loop and never blocks it.
 
 use quad_ilc_core::learning::{max_norm, Learner};
 use quad_ilc_core::maneuver::Maneuver;
@@ -37,12 +38,13 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
         learner.start_from(&start);
     }
     if let Some(path) = corrections_file {
-        if let Some(model) = quad_ilc_kit::corrections::load_model(path)? {
-            learner.start_model(&model);
+        if let Some(state) = quad_ilc_kit::corrections::load_identification(path)? {
+            learner.start_model(&state);
         }
     }
     let corrections = kit.publisher(topics::CORRECTION)?;
     let statuses = kit.publisher(topics::LEARNER_STATUS)?;
+    let identification = kit.publisher(topics::IDENTIFICATION)?;
     // Side consumer of the control rate's stream: in real time it reads the
     // set points every SIDE_CADENCE and at each boundary, never woken per tick.
     let setpoints = kit.side_subscriber(topics::SETPOINT)?;
@@ -87,6 +89,10 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
             if let Some(mut c) = verdict.correction {
                 c.header.publish_mono_ns = now;
                 corrections.send(&c)?;
+            }
+            for mut chunk in verdict.identification {
+                chunk.header.publish_mono_ns = now;
+                identification.send(&chunk)?;
             }
             let mut status = verdict.status;
             status.header.publish_mono_ns = now;

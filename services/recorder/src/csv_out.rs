@@ -10,8 +10,8 @@ use crate::RecordError;
 use crate::{max_norm, tracking_error};
 use quad_ilc_core::msg::Event;
 use quad_ilc_core::msg::{
-    Command, Correction, Header, LearnerStatus, MocapSample, SetpointSample, StateEstimate,
-    VehicleState, MAX_HARMONICS,
+    Command, Correction, Header, IdentificationChunk, LearnerStatus, MocapSample, SetpointSample,
+    StateEstimate, VehicleState, IDENTIFICATION_CHUNK, MAX_HARMONICS,
 };
 use std::fmt::Write as _;
 use std::fs::File;
@@ -19,7 +19,7 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 /// File names of the streams, in the order of [`crate::Stream`].
-pub const FILES: [&str; 7] = [
+pub const FILES: [&str; crate::Stream::COUNT] = [
     "vehicle_state.csv",
     "mocap.csv",
     "estimate.csv",
@@ -27,6 +27,7 @@ pub const FILES: [&str; 7] = [
     "setpoint.csv",
     "learner_status.csv",
     "corrections.csv",
+    "identification.csv",
 ];
 
 struct Row {
@@ -114,7 +115,7 @@ fn header_columns(capture: bool, mono: bool) -> Vec<String> {
 }
 
 /// The column names of each stream, in the order of [`FILES`].
-pub fn columns(harmonics: usize, mono: bool) -> [Vec<String>; 7] {
+pub fn columns(harmonics: usize, mono: bool) -> [Vec<String>; crate::Stream::COUNT] {
     let n = harmonics.min(MAX_HARMONICS);
     let cat = |parts: Vec<Vec<String>>| parts.concat();
     let one = |s: &str| vec![s.to_string()];
@@ -204,10 +205,26 @@ pub fn columns(harmonics: usize, mono: bool) -> [Vec<String>; 7] {
                 })
                 .collect(),
         ]),
+        // One row per estimate Ĝ(ω) of an identification chunk.
+        cat(vec![
+            header_columns(false, mono),
+            one("iteration"),
+            one("axis"),
+            one("index"),
+            one("total"),
+            one("omega [rad/s]"),
+            one("G.re"),
+            one("G.im"),
+            one("G.gain"),
+            one("G.phase [rad]"),
+            one("precision"),
+            one("prior_precision"),
+            one("observations"),
+        ]),
     ]
 }
 
-/// The seven CSV files of a recording.
+/// The eight CSV files of a recording.
 pub struct CsvOut {
     files: Vec<BufWriter<File>>,
     harmonics: usize,
@@ -369,6 +386,28 @@ impl CsvOut {
                 }
             }
         })
+    }
+
+    /// The rows of `identification.csv`: one per estimate of the chunk.
+    pub fn identification(&mut self, c: &IdentificationChunk) -> Result<(), RecordError> {
+        for i in 0..(c.count as usize).min(IDENTIFICATION_CHUNK) {
+            let (re, im) = (c.g_re[i], c.g_im[i]);
+            self.put(7, &c.header, false, |r| {
+                r.int(c.iteration)
+                    .int(c.axis.into())
+                    .int(u64::from(c.first) + i as u64)
+                    .int(c.total.into())
+                    .num(c.omega_radps[i])
+                    .num(re)
+                    .num(im)
+                    .num(re.hypot(im))
+                    .num(im.atan2(re))
+                    .num(c.precision[i])
+                    .num(c.prior_precision[i])
+                    .int(c.observations[i].into());
+            })?;
+        }
+        Ok(())
     }
 
     /// Flushes every file.

@@ -1,7 +1,8 @@
 //! Recordings of quad-ilc runs and their replay.
 //!
 //! A [`Recording`] takes the samples of a run in their canonical order (per
-//! control tick k: the corrections and the learner status published at k, then
+//! control tick k: the corrections, identification chunks and the learner
+//! status published at k, then
 //! vehicle state, mocap, estimate, command and set point of k — the order in
 //! which [`quad_ilc_core::experiment::run_in_process`] produces them) and writes
 //!
@@ -32,8 +33,8 @@ use quad_ilc_core::config::Config;
 use quad_ilc_core::experiment::{Monitor, TickRecord};
 use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::msg::{
-    Command, Correction, Header, LearnerStatus, MocapSample, SetpointSample, StateEstimate,
-    VehicleState,
+    Command, Correction, Header, IdentificationChunk, LearnerStatus, MocapSample, SetpointSample,
+    StateEstimate, VehicleState,
 };
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -92,11 +93,16 @@ pub enum Stream {
     Status = 5,
     /// `correction`.
     Correction = 6,
+    /// `learner/identification` (identified learner only).
+    Identification = 7,
 }
 
 impl Stream {
+    /// How many streams there are.
+    pub const COUNT: usize = 8;
+
     /// Every stream, in index order.
-    pub const ALL: [Stream; 7] = [
+    pub const ALL: [Stream; Stream::COUNT] = [
         Stream::VehicleState,
         Stream::Mocap,
         Stream::Estimate,
@@ -104,6 +110,7 @@ impl Stream {
         Stream::Setpoint,
         Stream::Status,
         Stream::Correction,
+        Stream::Identification,
     ];
 
     /// The MCAP topic of the full samples.
@@ -132,6 +139,8 @@ pub enum Recorded {
     Status(LearnerStatus),
     /// Learnt correction.
     Correction(Correction),
+    /// Part of the identification state.
+    Identification(IdentificationChunk),
 }
 
 impl Recorded {
@@ -145,6 +154,7 @@ impl Recorded {
             Recorded::Setpoint(_) => Stream::Setpoint,
             Recorded::Status(_) => Stream::Status,
             Recorded::Correction(_) => Stream::Correction,
+            Recorded::Identification(_) => Stream::Identification,
         }
     }
 
@@ -158,6 +168,7 @@ impl Recorded {
             Recorded::Setpoint(s) => &s.header,
             Recorded::Status(s) => &s.header,
             Recorded::Correction(s) => &s.header,
+            Recorded::Identification(s) => &s.header,
         }
     }
 
@@ -177,6 +188,7 @@ impl Recorded {
             Recorded::Setpoint(s) => &mut s.header,
             Recorded::Status(s) => &mut s.header,
             Recorded::Correction(s) => &mut s.header,
+            Recorded::Identification(s) => &mut s.header,
         };
         h.origin_mono_ns = 0;
         h.publish_mono_ns = 0;
@@ -253,8 +265,8 @@ pub struct Recording {
     mcap: mcap_out::McapOut,
     csv: Option<csv_out::CsvOut>,
     wall_clock: bool,
-    counts: [u64; 7],
-    lost: [u64; 7],
+    counts: [u64; Stream::COUNT],
+    lost: [u64; Stream::COUNT],
     failed: Option<RecordError>,
 }
 
@@ -290,8 +302,8 @@ impl Recording {
             mcap,
             csv,
             wall_clock: meta.wall_clock,
-            counts: [0; 7],
-            lost: [0; 7],
+            counts: [0; Stream::COUNT],
+            lost: [0; Stream::COUNT],
             failed: None,
         })
     }
@@ -313,6 +325,7 @@ impl Recording {
                 Recorded::Setpoint(s) => csv.setpoint(s)?,
                 Recorded::Status(s) => csv.status(s)?,
                 Recorded::Correction(c) => csv.correction(c)?,
+                Recorded::Identification(c) => csv.identification(c)?,
             }
         }
         self.counts[r.stream() as usize] += 1;
@@ -371,5 +384,9 @@ impl Monitor for Recording {
 
     fn on_correction(&mut self, c: &Correction) {
         self.monitor_record(Recorded::Correction(*c));
+    }
+
+    fn on_identification(&mut self, c: &IdentificationChunk) {
+        self.monitor_record(Recorded::Identification(*c));
     }
 }

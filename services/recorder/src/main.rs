@@ -1,7 +1,7 @@
 //! `recorder`: records a running pipeline into `recording.mcap` (and `csv/` with `--csv`).
 //!
 //! It subscribes to every sample stream (vehicle/state, mocap, estimate,
-//! command, setpoint, learner/status, correction) with buffers of its own,
+//! command, setpoint, learner/status, correction, learner/identification) with buffers of its own,
 //! larger than the services' where it creates the topic, restores the
 //! canonical order ([`quad_ilc_recorder::order`]) and hands the samples to a
 //! writer thread, so file I/O never holds up the draining of the topics.
@@ -101,7 +101,7 @@ fn drain<T: Message>(
 
 enum ToWriter {
     Samples(Vec<Recorded>),
-    Lost([u64; 7]),
+    Lost([u64; Stream::COUNT]),
 }
 
 fn spawn_writer(
@@ -180,6 +180,7 @@ fn run(
     let setpoint = subscribe(transport, topics::SETPOINT, clock, 0)?;
     let status = subscribe(transport, topics::LEARNER_STATUS, clock, 0)?;
     let correction = subscribe(transport, topics::CORRECTION, clock, 0)?;
+    let identification = subscribe(transport, topics::IDENTIFICATION, clock, 0)?;
     let reactor = transport.reactor()?;
     // Real time: a side consumer, read every SIDE_CADENCE (its subscribers are
     // polled, so no publish wakes it); lockstep: woken by every sample.
@@ -197,6 +198,7 @@ fn run(
             waiter.attach(&setpoint)?;
             waiter.attach(&status)?;
             waiter.attach(&correction)?;
+            waiter.attach(&identification)?;
         }
     }
     {
@@ -226,6 +228,7 @@ fn run(
         drain(&command, Recorded::Command, &mut assembler)?;
         drain(&setpoint, Recorded::Setpoint, &mut assembler)?;
         drain(&correction, Recorded::Correction, &mut assembler)?;
+        drain(&identification, Recorded::Identification, &mut assembler)?;
         drain(&status, Recorded::Status, &mut assembler)?;
         if let Some((tx, _)) = &writer {
             assembler.pop_ready(&mut batch);

@@ -95,7 +95,7 @@ impl Seek for Tracked {
 pub const FRAME: &str = "world";
 
 /// Topics of the full samples, in the order of [`crate::Stream`].
-pub const SAMPLE_TOPICS: [&str; 7] = [
+pub const SAMPLE_TOPICS: [&str; crate::Stream::COUNT] = [
     "/vehicle/state",
     "/mocap",
     "/estimate",
@@ -103,6 +103,7 @@ pub const SAMPLE_TOPICS: [&str; 7] = [
     "/setpoint",
     "/learner/status",
     "/correction",
+    "/learner/identification",
 ];
 
 /// The pose topics.

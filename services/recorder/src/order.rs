@@ -1,9 +1,9 @@
 //! Restores the canonical order of a run's samples from the pipeline's topics.
 //!
-//! The recorder process drains seven subscribers; what it reads interleaves
+//! The recorder process drains eight subscribers; what it reads interleaves
 //! differently on every run. The [`Assembler`] holds the samples of each tick
 //! until all five tick streams have delivered it, then hands out, for tick k:
-//! the corrections and statuses published at k, then vehicle state, mocap,
+//! the corrections, identification chunks and statuses published at k, then vehicle state, mocap,
 //! estimate, command and set point of k — the order of
 //! [`quad_ilc_core::experiment::run_in_process`]. In lockstep nothing is lost
 //! (the topics block), so the result is the in-process sequence exactly,
@@ -34,7 +34,7 @@ pub struct Assembler {
     emitted_through: Option<u64>,
     give_up_after: Option<u64>,
     end: Option<u64>,
-    lost: [u64; 7],
+    lost: [u64; crate::Stream::COUNT],
 }
 
 impl Assembler {
@@ -53,7 +53,7 @@ impl Assembler {
     }
 
     /// Samples known lost so far, per [`Stream`] index.
-    pub fn lost(&self) -> [u64; 7] {
+    pub fn lost(&self) -> [u64; crate::Stream::COUNT] {
         self.lost
     }
 
@@ -149,8 +149,9 @@ impl Assembler {
         self.emit_pending(u64::MAX, out);
     }
 
-    /// Hands out the statuses and corrections of ticks ≤ `tick`: by tick, a
-    /// tick's corrections before its statuses (the learner's publish order).
+    /// Hands out the learner's samples of ticks ≤ `tick`: by tick, a tick's
+    /// corrections, then its identification chunks (in arrival order), then
+    /// its statuses (the learner's publish order).
     fn emit_pending(&mut self, tick: u64, out: &mut Vec<Recorded>) {
         if self.pending.iter().all(|r| r.tick() > tick) {
             return;
@@ -164,8 +165,17 @@ impl Assembler {
                 true
             }
         });
-        ready.sort_by_key(|r| (r.tick(), r.stream() != Stream::Correction));
+        ready.sort_by_key(|r| (r.tick(), learner_order(r.stream())));
         out.extend(ready);
+    }
+}
+
+/// The learner's publish order within a tick: correction, identification, status.
+fn learner_order(s: Stream) -> u8 {
+    match s {
+        Stream::Correction => 0,
+        Stream::Identification => 1,
+        _ => 2,
     }
 }
 
@@ -304,7 +314,7 @@ mod tests {
         a.pop_ready(&mut out);
         assert!(a.complete());
         assert_eq!(out, canonical(4));
-        assert_eq!(a.lost(), [0; 7]);
+        assert_eq!(a.lost(), [0; Stream::COUNT]);
     }
 
     #[test]

@@ -70,12 +70,13 @@ pub fn run(args: Args) -> ExitCode {
     if let Some(r) = recording.as_mut() {
         monitors.insert(0, r);
     }
-    // The identified learner resumes from the fit saved with the correction.
+    // The identified learner resumes the identification state (fit and
+    // estimates) saved with the correction.
     let model = match args
         .run
         .corrections
         .as_deref()
-        .map(config::load_model)
+        .map(config::load_identification)
         .transpose()
     {
         Ok(m) => m.flatten(),

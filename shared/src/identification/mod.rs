@@ -41,6 +41,9 @@ use crate::math::Complex;
 use crate::validate::{check_ranges, ConfigError};
 use serde::{Deserialize, Serialize};
 
+mod state;
+pub use state::{ChunkAssembler, IdentificationState};
+
 /// `[learning.identification]`: the estimator of `learning.model = "identified"`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -154,6 +157,17 @@ impl FittedAxis {
     pub fn response(&self, omega: f64) -> Complex {
         response(self.tau_s, self.zeta, self.delay_s, omega)
     }
+
+    /// τ and ζ positive and finite, d finite and ≥ 0, no interval negative or NaN.
+    pub fn is_sane(&self) -> bool {
+        self.tau_s.is_finite()
+            && self.tau_s > 0.0
+            && self.zeta.is_finite()
+            && self.zeta > 0.0
+            && self.delay_s.is_finite()
+            && self.delay_s >= 0.0
+            && self.ci.iter().all(|c| !c.is_nan() && *c >= 0.0)
+    }
 }
 
 fn response(tau: f64, zeta: f64, delay: f64, omega: f64) -> Complex {
@@ -208,10 +222,22 @@ impl Identifier {
         }
     }
 
-    /// Starts from fitted models (saved by an earlier run): the priors of
-    /// every frequency come from them until this run's own evidence refits.
-    pub fn start_from(&mut self, models: [FittedAxis; 3]) {
-        self.models = models;
+    /// Starts from the state an earlier run saved (its corrections file):
+    /// its estimates, with their precision and observations, and its fitted
+    /// models, from which the priors of every other frequency come until
+    /// this run's own evidence refits. The state must be valid
+    /// ([`IdentificationState::validate`]).
+    pub fn start_from(&mut self, state: &IdentificationState) {
+        self.models = state.models;
+        self.points = state.estimates.clone();
+    }
+
+    /// The state: the fitted models and every estimate.
+    pub fn state(&self) -> IdentificationState {
+        IdentificationState {
+            models: self.models,
+            estimates: self.points.clone(),
+        }
     }
 
     /// The configuration.
