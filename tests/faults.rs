@@ -20,8 +20,14 @@ struct Run {
 
 impl Run {
     fn new(tag: &str) -> Self {
+        Self::with(tag, "")
+    }
+
+    /// A run whose configuration adds `extra` (TOML) to the long experiment.
+    fn with(tag: &str, extra: &str) -> Self {
         let (prefix, dir) = support::unique(tag);
-        let config = support::write_config(&dir, "rt.toml", "[experiment]\niterations = 100\n");
+        let text = format!("[experiment]\niterations = 100\n{extra}");
+        let config = support::write_config(&dir, "rt.toml", &text);
         Run {
             prefix,
             dir,
@@ -161,7 +167,9 @@ fn vehicle_flies_its_failsafe_when_the_controller_is_killed() {
 fn a_restarted_learner_resumes_from_the_correction_in_force() {
     let _machine = support::real_time();
     use quad_ilc_core::msg::{Event, LearnerStatus};
-    let mut run = Run::new("restart");
+    // The identified learner: its identifier resumes too, from the state the
+    // controller relayed (the correction's resume is the same for both models).
+    let mut run = Run::with("restart", "[learning]\nmodel = \"identified\"\n");
     let transport = Transport::new("test", &run.prefix).unwrap();
     let statuses = rt_subscriber::<LearnerStatus>(&transport, topics::LEARNER_STATUS);
     for name in support::SERVICES {
@@ -206,5 +214,26 @@ fn a_restarted_learner_resumes_from_the_correction_in_force() {
     );
     let log = std::fs::read_to_string(run.dir.join("learner.log")).unwrap();
     assert!(log.contains("resumed from the correction"), "{log}");
+    // The first measurement after the restart has no evidence of its own (it
+    // needs two at one λ), so its fit is the one it resumed: a fresh
+    // identifier would report the nominal model, fitted to no point.
+    // (z, with the least error on this vehicle, may not be excited yet.)
+    assert!(
+        second.model_points.iter().any(|&p| p > 0),
+        "{:?}",
+        second.model_points
+    );
+    for axis in 0..3 {
+        assert!(
+            resumed.model_points[axis] >= second.model_points[axis],
+            "axis {axis}: {:?} after, {:?} before",
+            resumed.model_points,
+            second.model_points
+        );
+    }
+    assert!(
+        log.contains("resumed the identification state of the earlier learner"),
+        "{log}"
+    );
     run.stop();
 }

@@ -511,6 +511,33 @@ fn the_identified_model_is_saved_with_the_corrections_and_resumed_in_simulate_an
         std::fs::read(dir.join("again/corrections.toml")).unwrap(),
         std::fs::read(dir.join("launched/corrections.toml")).unwrap()
     );
+    // The stream itself: the same bytes in both recordings, and decoded by the
+    // schema the file carries, the estimates of the saved state.
+    same_summary_and_recording(&dir.join("again"), &dir.join("launched"));
+    let m = read_mcap(&dir.join("first/recording.mcap"));
+    assert_eq!(
+        m.schemas["/learner/identification"].0,
+        "quad_ilc.IdentificationChunk"
+    );
+    let chunks = &m.messages["/learner/identification"];
+    let last = chunks.last().unwrap()["iteration"].as_u64().unwrap();
+    let mut decoded = 0;
+    for c in chunks
+        .iter()
+        .filter(|c| c["iteration"].as_u64() == Some(last))
+    {
+        let axis = c["axis"].as_u64().unwrap() as usize;
+        let first = c["first"].as_u64().unwrap() as usize;
+        for (i, e) in c["estimates"].as_array().unwrap().iter().enumerate() {
+            let saved_e = &saved.estimates[axis][first + i];
+            assert_eq!(e["omega_radps"].as_f64().unwrap(), saved_e.omega);
+            assert_eq!(e["re"].as_f64().unwrap(), saved_e.g.re);
+            assert_eq!(e["gain"].as_f64().unwrap(), saved_e.g.norm());
+            decoded += 1;
+        }
+    }
+    let total: usize = saved.estimates.iter().map(Vec::len).sum();
+    assert_eq!(decoded, total);
     // The nominal learner writes no model.
     let (_, dir2, nominal) = first_run("out-nomodel", "[experiment]\niterations = 1\n");
     let nominal = std::fs::read_to_string(&nominal).unwrap();

@@ -33,7 +33,7 @@ use quad_ilc_core::corrections::{self, CorrectionsFile};
 use quad_ilc_core::experiment::{Monitor, TickRecord};
 use quad_ilc_core::fourier::Spectrum;
 use quad_ilc_core::identification::{ChunkAssembler, IdentificationState};
-use quad_ilc_core::learning::{correction_sample, IterationRecord};
+use quad_ilc_core::learning::{correction_sample, IterationRecord, LearningModel};
 use quad_ilc_core::maneuver::{Maneuver, ManeuverParams};
 use quad_ilc_core::mission::Phase;
 use quad_ilc_core::msg::{Correction, Event, IdentificationChunk, LearnerStatus, SetpointSample};
@@ -324,7 +324,12 @@ impl Monitor for Collector {
         Collector::on_correction(self, c);
     }
     fn on_identification(&mut self, c: &IdentificationChunk) {
-        Collector::on_identification(self, c);
+        // As the recording holds it (protobuf writes no −0.0), as `launch` reads it.
+        if let Recorded::Identification(c) =
+            quad_ilc_recorder::stored(&Recorded::Identification(*c))
+        {
+            Collector::on_identification(self, &c);
+        }
     }
 }
 
@@ -420,7 +425,14 @@ pub fn write_outputs(
     let mut written = Vec::new();
     let correction = final_correction(collector, start, info.cfg, &maneuver);
     let path = out.join(corrections::FILE);
-    let state = collector.final_identification();
+    // A run that measured nothing keeps the state it started from.
+    let identified = info.cfg.learning.model == LearningModel::Identified;
+    let state = collector.final_identification().or_else(|| {
+        let file = info.start_file.filter(|_| identified)?;
+        quad_ilc_kit::corrections::load_identification(file)
+            .ok()
+            .flatten()
+    });
     let file = CorrectionsFile::new(&correction, &maneuver).with_identification(state.as_ref());
     run_folder::write_atomic(&path, file.to_toml().as_bytes())?;
     written.push(path);

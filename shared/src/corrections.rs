@@ -5,7 +5,7 @@
 //!
 //! ```toml
 //! format = "quad-ilc corrections"
-//! version = 1
+//! version = 1                # 2 with [[estimate]] tables (below)
 //! generator = "quad-ilc 0.1.0"
 //! iteration = 22             # learning iteration that produced it
 //! lambda = 0.7               # speed factor λ it was learnt at
@@ -64,8 +64,12 @@ use thiserror::Error;
 
 /// Value of the `format` key.
 pub const FORMAT: &str = "quad-ilc corrections";
-/// The version this build writes and reads.
-pub const VERSION: u32 = 1;
+/// The newest version this build reads (it reads versions 1 to this).
+pub const VERSION: u32 = 2;
+/// The version of a file with `[[estimate]]` tables (the estimates of the
+/// identified learner); every other file is written as version 1, which
+/// builds that know only version 1 read as well.
+pub const VERSION_ESTIMATES: u32 = 2;
 /// File name of the corrections file in a run's folder.
 pub const FILE: &str = "corrections.toml";
 
@@ -126,7 +130,7 @@ pub struct Coefficient {
 pub struct CorrectionsFile {
     /// Always [`FORMAT`].
     pub format: String,
-    /// Always [`VERSION`].
+    /// 1, or [`VERSION_ESTIMATES`] with `[[estimate]]` tables.
     pub version: u32,
     /// What wrote it.
     #[serde(default)]
@@ -189,7 +193,7 @@ impl CorrectionsFile {
         let n = (c.harmonics as usize).min(MAX_HARMONICS);
         Self {
             format: FORMAT.into(),
-            version: VERSION,
+            version: 1,
             generator: format!("quad-ilc {}", env!("CARGO_PKG_VERSION")),
             iteration: c.iteration,
             lambda: c.lambda,
@@ -229,6 +233,11 @@ impl CorrectionsFile {
                 })
                 .collect()
         });
+        self.version = if self.estimate.is_empty() {
+            1
+        } else {
+            VERSION_ESTIMATES
+        };
         self
     }
 
@@ -295,9 +304,9 @@ impl CorrectionsFile {
                 "not a corrections file (expected format = \"{FORMAT}\")"
             )));
         }
-        if probe.version != Some(VERSION) {
+        if !probe.version.is_some_and(|v| (1..=VERSION).contains(&v)) {
             return Err(format_error(format!(
-                "corrections file version {} is not supported (this build reads version {VERSION})",
+                "corrections file version {} is not supported (this build reads versions 1 to {VERSION})",
                 probe
                     .version
                     .map_or("(missing)".to_string(), |v| v.to_string())
@@ -334,6 +343,11 @@ impl CorrectionsFile {
             }
         }
         if !file.estimate.is_empty() {
+            if file.version < VERSION_ESTIMATES {
+                return Err(format_error(format!(
+                    "[[estimate]] tables need version = {VERSION_ESTIMATES}"
+                )));
+            }
             if file.model.is_none() {
                 return Err(format_error(
                     "[[estimate]] tables without the three [[model]] tables".into(),
@@ -448,7 +462,7 @@ mod tests {
         let file = CorrectionsFile::new(&sample(&cfg, &maneuver), &maneuver)
             .with_identification(Some(&state));
         let text = file.to_toml();
-        assert!(!text.contains("[[estimate]]"));
+        assert!(!text.contains("[[estimate]]") && text.contains("\nversion = 1\n"));
         let back = CorrectionsFile::parse(&text, "c.toml").unwrap();
         assert_eq!(back.identification(), Some(state));
         // Two tables, or a negative delay: refused in one line.
@@ -492,6 +506,13 @@ mod tests {
             .with_identification(Some(&state));
         let text = file.to_toml();
         assert_eq!(text.matches("[[estimate]]").count(), 5 + 6 + 7);
+        // Version 2: a build that reads only version 1 names the version.
+        assert!(text.contains("\nversion = 2\n"), "{text}");
+        let old = text.replacen("\nversion = 2\n", "\nversion = 1\n", 1);
+        let e = CorrectionsFile::parse(&old, "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("need version = 2"), "{e}");
         let back = CorrectionsFile::parse(&text, "c.toml").unwrap();
         assert_eq!(back, file);
         assert_eq!(back.identification(), Some(state));
@@ -555,9 +576,9 @@ mod tests {
 
     #[test]
     fn a_future_version_is_named() {
-        let text = "format = \"quad-ilc corrections\"\nversion = 2\n";
+        let text = "format = \"quad-ilc corrections\"\nversion = 3\n";
         let e = CorrectionsFile::parse(text, "x").unwrap_err().to_string();
-        assert!(e.contains("version 2 is not supported"), "{e}");
+        assert!(e.contains("version 3 is not supported"), "{e}");
         let e = CorrectionsFile::parse("a = 1\n", "x")
             .unwrap_err()
             .to_string();

@@ -16,8 +16,8 @@ use quad_ilc_core::experiment::{ControllerStage, VehicleReport};
 use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::mission::{OperatorCommand, Phase, PreflightChecks};
 use quad_ilc_core::msg::{
-    Correction, Header, LearnerStatus, MissionStatus, OperatorRequest, PeriodBoundary,
-    SetpointSample, VehicleLink,
+    Correction, Header, IdentificationChunk, LearnerStatus, MissionStatus, OperatorRequest,
+    PeriodBoundary, SetpointSample, VehicleLink,
 };
 use quad_ilc_kit::{secs, topics, ServiceKit};
 use quad_ilc_transport::{mono_ns, Publisher, Subscriber, Waiter};
@@ -61,6 +61,9 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     let setpoints = kit.publisher(topics::SETPOINT)?;
     let periods = kit.publisher(topics::PERIOD)?;
     let active = kit.publisher(topics::ACTIVE_CORRECTION)?;
+    // The learner's identification state, relayed for a learner that restarts.
+    let identification = kit.side_subscriber(topics::IDENTIFICATION)?;
+    let active_identification = kit.publisher(topics::ACTIVE_IDENTIFICATION)?;
     let mission_status = kit.publisher(topics::MISSION_STATUS)?;
     // Operator requests and corrections are read after each tick's
     // estimates in real time (side inputs): only the estimates wake the loop.
@@ -98,6 +101,7 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     status_waiter.attach(&statuses)?;
     let side = SideInputs {
         corrections: &corrections,
+        identification: (&identification, &active_identification),
         statuses: (clock == ClockMode::RealTime).then_some(&statuses),
         link: link.as_ref(),
         operator: &operator,
@@ -188,7 +192,10 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
                 periods.send(&b)?;
             }
             if at_boundary.is_some() {
-                // The correction now in force, for a learner that (re)starts.
+                // The correction now in force, for a learner that (re)starts;
+                // the relayed identification's history reaches a new learner
+                // before it (the learner reads it when the correction arrives).
+                active_identification.update_connections()?;
                 active.send(&stage.active_correction())?;
             }
             drops.check(&setpoints, &periods, &mission_status);
@@ -254,9 +261,15 @@ impl DropReport {
 }
 
 /// The controller's inputs besides the estimates: corrections, the learner's
-/// statuses (real time), the vehicle's link (hardware) and operator requests.
+/// statuses (real time) and identification state (relayed), the vehicle's
+/// link (hardware) and operator requests.
 struct SideInputs<'a> {
     corrections: &'a Subscriber<Correction>,
+    /// The learner's identification chunks, and their relay (latest values).
+    identification: (
+        &'a Subscriber<IdentificationChunk>,
+        &'a Publisher<IdentificationChunk>,
+    ),
     /// Read here in real time only (lockstep waits for each verdict).
     statuses: Option<&'a Subscriber<LearnerStatus>>,
     link: Option<&'a Subscriber<VehicleLink>>,
@@ -267,6 +280,10 @@ struct SideInputs<'a> {
 impl SideInputs<'_> {
     fn take(&self, stage: &mut ControllerStage) -> anyhow::Result<()> {
         drain_corrections(stage, self.corrections)?;
+        let (chunks, relay) = self.identification;
+        while let Some(c) = chunks.try_recv()? {
+            relay.send(&c)?;
+        }
         if let Some(statuses) = self.statuses {
             while let Some(s) = statuses.try_recv()? {
                 stage.on_status(&s);

@@ -14,6 +14,7 @@
 //! | `correction` | [`Correction`] | learner → controller | once per iteration |
 //! | `learner/identification` | [`IdentificationChunk`] | learner → recorder | per measured iteration, a few chunks (identified model) |
 //! | `learner/status` | [`LearnerStatus`] | learner → controller, launcher | once per period |
+//! | `learner/identification/active` | [`IdentificationChunk`] | controller → learner (latest states, with history) | per measured iteration |
 //! | `correction/active` | [`Correction`] | controller → learner (latest value) | once per period |
 //! | `mission/status` | [`MissionStatus`] | controller → launcher, recorder | at each phase change |
 //! | `operator/command` | [`OperatorRequest`] | launcher, `quad-ilc ctl` → controller | on request |
@@ -47,6 +48,16 @@ pub const LEARNER_STATUS: Topic<LearnerStatus> = Topic::new("learner/status");
 /// The identification state after each measured iteration, in chunks
 /// (`learning.model = "identified"`).
 pub const IDENTIFICATION: Topic<IdentificationChunk> = Topic::new("learner/identification");
+/// The identification state relayed by the controller as it arrives (latest
+/// values, with a history of [`ACTIVE_IDENTIFICATION_CHUNKS`]): a restarted
+/// learner resumes its identifier from it, as its correction from
+/// [`ACTIVE_CORRECTION`].
+pub const ACTIVE_IDENTIFICATION: Topic<IdentificationChunk> =
+    Topic::new("learner/identification/active");
+/// History (and buffer) of [`ACTIVE_IDENTIFICATION`], chunks: a restarted
+/// learner resumes a state of up to this many chunks (≈ 1000 estimates per
+/// axis; a ramp of seven levels and 10 harmonics has 9).
+pub const ACTIVE_IDENTIFICATION_CHUNKS: usize = 96;
 /// The correction in force, from the controller at each period boundary (latest value).
 pub const ACTIVE_CORRECTION: Topic<Correction> = Topic::new("correction/active");
 
@@ -84,6 +95,11 @@ fn options_by_name(name: &str, clock: ClockMode) -> TopicOptions {
     } else if name == ACTIVE_CORRECTION.name() {
         // Latest value with history: a restarted learner resumes from it.
         TopicOptions::latest()
+    } else if name == ACTIVE_IDENTIFICATION.name() {
+        // The latest chunks, with history: the relay never waits.
+        TopicOptions::latest()
+            .with_buffer_size(ACTIVE_IDENTIFICATION_CHUNKS)
+            .with_history_size(ACTIVE_IDENTIFICATION_CHUNKS)
     } else if name == SETPOINT.name() {
         // A whole period of samples may queue while the learner updates.
         control_to_side.with_buffer_size(8192)
@@ -128,6 +144,9 @@ mod tests {
             assert!(blocking(options(IDENTIFICATION, clock)));
             assert!(blocking(options(OPERATOR, clock)));
             assert_eq!(options(ACTIVE_CORRECTION, clock), TopicOptions::latest());
+            let relay = options(ACTIVE_IDENTIFICATION, clock);
+            assert_eq!(relay.overflow, Overflow::Overwrite);
+            assert_eq!(relay.history_size, ACTIVE_IDENTIFICATION_CHUNKS);
         }
     }
 }

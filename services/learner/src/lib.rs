@@ -6,6 +6,7 @@
 //! correction before it; with the identified model, after each measured
 //! iteration, the identification state between the two). It runs beside the control loop and never blocks it.
 
+use quad_ilc_core::identification::ChunkAssembler;
 use quad_ilc_core::learning::{max_norm, Learner};
 use quad_ilc_core::maneuver::Maneuver;
 use quad_ilc_core::msg::{Event, SetpointSample};
@@ -13,6 +14,31 @@ use quad_ilc_kit::{side_pacer, topics, ServiceKit};
 use quad_ilc_transport::{mono_ns, Subscriber};
 use std::path::Path;
 use std::time::Duration;
+
+/// After a resume: the identified learner takes the latest identification
+/// state the controller relayed (a nominal learner has none to take).
+fn resume_identification(learner: &mut Learner, relayed: &ChunkAssembler) {
+    if learner.identifier().is_none() {
+        return;
+    }
+    match relayed.latest() {
+        Some((iteration, state)) => match state.validate() {
+            Ok(()) => {
+                learner.start_model(state);
+                let estimates: usize = state.estimates.iter().map(Vec::len).sum();
+                tracing::warn!(
+                    iteration,
+                    estimates,
+                    "resumed the identification state of the earlier learner"
+                );
+            }
+            Err(why) => tracing::warn!(%why, "relayed identification state refused"),
+        },
+        None => {
+            tracing::warn!("no complete identification state relayed: the identifier starts afresh")
+        }
+    }
+}
 
 fn drain(learner: &mut Learner, setpoints: &Subscriber<SetpointSample>) -> anyhow::Result<()> {
     while let Some(s) = setpoints.try_recv()? {
@@ -49,8 +75,11 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
     // set points every SIDE_CADENCE and at each boundary, never woken per tick.
     let setpoints = kit.side_subscriber(topics::SETPOINT)?;
     let periods = kit.subscriber(topics::PERIOD)?;
-    // The controller's correction in force: a restarted learner resumes from it.
+    // The controller's correction in force: a restarted learner resumes from it,
+    // and its identifier from the state the controller relayed.
     let active = kit.subscriber(topics::ACTIVE_CORRECTION)?;
+    let relayed = kit.side_subscriber(topics::ACTIVE_IDENTIFICATION)?;
+    let mut relayed_state = ChunkAssembler::new();
     kit.wait_for_subscribers(&[(&corrections, 1), (&statuses, 1)])?;
     let cadence = side_pacer(kit.clock())?;
     let mut waiter = kit.waiter();
@@ -70,6 +99,10 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
         if waiter.wait(Duration::from_secs(1))?.shutdown() {
             return Ok(());
         }
+        // Its own states come back too: kept, used only on a resume.
+        while let Some(chunk) = relayed.try_recv()? {
+            relayed_state.push(&chunk);
+        }
         while let Some(c) = active.try_recv()? {
             if learner.resume(&c) {
                 tracing::warn!(
@@ -77,6 +110,7 @@ pub fn run(kit: &ServiceKit, corrections_file: Option<&Path>) -> anyhow::Result<
                     lambda = c.lambda,
                     "resumed from the correction the controller is flying"
                 );
+                resume_identification(&mut learner, &relayed_state);
             }
         }
         drain(&mut learner, &setpoints)?;

@@ -150,6 +150,11 @@ impl ChunkAssembler {
             self.partial = Default::default();
         }
         let axis = c.axis as usize;
+        if c.first == 0 && self.partial[axis].is_some() {
+            // The axis starts over within one iteration: a new state (the
+            // same iteration published again), never mixed with the old one.
+            self.partial = Default::default();
+        }
         let slot = &mut self.partial[axis];
         if c.first == 0 {
             *slot = Some(Partial {
@@ -161,7 +166,8 @@ impl ChunkAssembler {
                     points: c.model_points,
                 },
                 total: c.total as usize,
-                estimates: Vec::with_capacity(c.total as usize),
+                // Not preallocated: `total` comes from the wire.
+                estimates: Vec::new(),
             });
         }
         let Some(p) = slot else {
