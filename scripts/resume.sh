@@ -6,7 +6,7 @@
 # Prints a Markdown table of the largest norm of the first iteration after each
 # change of λ and of the last iteration; every cell is measured by this run.
 #
-#   scripts/resume.sh            # seeds 1–6 (a few minutes in release; the README's table)
+#   scripts/resume.sh            # seeds 1–6 (about four minutes in release; the README's table)
 #   scripts/resume.sh 1 2        # a subset, or other seeds
 #
 # Runs `quad-ilc simulate` (in one process) into a temporary folder.
