@@ -18,6 +18,7 @@
 
 use crate::{RecordError, Recorded, Stream};
 use prost::Message;
+use quad_ilc_core::identification::{chunk_fit, set_chunk_fit, FittedAxis};
 use quad_ilc_core::mission::Phase;
 use quad_ilc_core::msg::{
     Command, Correction, Event, Header, IdentificationChunk, LearnerStatus, MocapSample,
@@ -316,14 +317,14 @@ fn status(s: &LearnerStatus) -> pb::LearnerStatus {
             Vec::new()
         } else {
             (0..3)
-                .map(|axis| pb::AxisFit {
-                    tau_s: s.model_tau_s[axis],
-                    zeta: s.model_zeta[axis],
-                    delay_s: s.model_delay_s[axis],
-                    tau_ci_s: s.model_ci[axis][0],
-                    zeta_ci: s.model_ci[axis][1],
-                    delay_ci_s: s.model_ci[axis][2],
-                    points: s.model_points[axis],
+                .map(|axis| {
+                    axis_fit(&FittedAxis {
+                        tau_s: s.model_tau_s[axis],
+                        zeta: s.model_zeta[axis],
+                        delay_s: s.model_delay_s[axis],
+                        ci: s.model_ci[axis],
+                        points: s.model_points[axis],
+                    })
                 })
                 .collect()
         },
@@ -375,13 +376,36 @@ fn of_status(m: &pb::LearnerStatus) -> LearnerStatus {
 fn model_of(fits: &[pb::AxisFit]) -> LearnerStatus {
     let mut s = LearnerStatus::default();
     for (axis, f) in fits.iter().take(3).enumerate() {
+        let f = of_axis_fit(f);
         s.model_tau_s[axis] = f.tau_s;
         s.model_zeta[axis] = f.zeta;
         s.model_delay_s[axis] = f.delay_s;
-        s.model_ci[axis] = [f.tau_ci_s, f.zeta_ci, f.delay_ci_s];
+        s.model_ci[axis] = f.ci;
         s.model_points[axis] = f.points;
     }
     s
+}
+
+fn axis_fit(f: &FittedAxis) -> pb::AxisFit {
+    pb::AxisFit {
+        tau_s: f.tau_s,
+        zeta: f.zeta,
+        delay_s: f.delay_s,
+        tau_ci_s: f.ci[0],
+        zeta_ci: f.ci[1],
+        delay_ci_s: f.ci[2],
+        points: f.points,
+    }
+}
+
+fn of_axis_fit(f: &pb::AxisFit) -> FittedAxis {
+    FittedAxis {
+        tau_s: f.tau_s,
+        zeta: f.zeta,
+        delay_s: f.delay_s,
+        ci: [f.tau_ci_s, f.zeta_ci, f.delay_ci_s],
+        points: f.points,
+    }
 }
 
 fn correction(c: &Correction) -> pb::Correction {
@@ -443,20 +467,11 @@ fn identification(c: &IdentificationChunk) -> pb::IdentificationChunk {
                 phase_rad: c.g_im[i].atan2(c.g_re[i]),
             })
             .collect(),
-        fit: Some(pb::AxisFit {
-            tau_s: c.model_tau_s,
-            zeta: c.model_zeta,
-            delay_s: c.model_delay_s,
-            tau_ci_s: c.model_ci[0],
-            zeta_ci: c.model_ci[1],
-            delay_ci_s: c.model_ci[2],
-            points: c.model_points,
-        }),
+        fit: Some(axis_fit(&chunk_fit(c))),
     }
 }
 
 fn of_identification(m: &pb::IdentificationChunk) -> IdentificationChunk {
-    let fit = m.fit.unwrap_or_default();
     let mut c = IdentificationChunk {
         header: of_header(&m.header),
         iteration: m.iteration,
@@ -464,13 +479,9 @@ fn of_identification(m: &pb::IdentificationChunk) -> IdentificationChunk {
         first: m.first,
         count: m.estimates.len().min(IDENTIFICATION_CHUNK) as u32,
         total: m.total,
-        model_tau_s: fit.tau_s,
-        model_zeta: fit.zeta,
-        model_delay_s: fit.delay_s,
-        model_ci: [fit.tau_ci_s, fit.zeta_ci, fit.delay_ci_s],
-        model_points: fit.points,
         ..IdentificationChunk::default()
     };
+    set_chunk_fit(&mut c, &of_axis_fit(&m.fit.unwrap_or_default()));
     for (i, e) in m.estimates.iter().take(IDENTIFICATION_CHUNK).enumerate() {
         c.omega_radps[i] = e.omega_radps;
         c.g_re[i] = e.re;

@@ -42,7 +42,7 @@ use crate::validate::{check_ranges, ConfigError};
 use serde::{Deserialize, Serialize};
 
 mod state;
-pub use state::{ChunkAssembler, IdentificationState};
+pub use state::{chunk_fit, set_chunk_fit, ChunkAssembler, IdentificationState};
 
 /// `[learning.identification]`: the estimator of `learning.model = "identified"`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

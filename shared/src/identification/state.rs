@@ -77,18 +77,14 @@ impl IdentificationState {
         let mut out = Vec::new();
         for (axis, list) in self.estimates.iter().enumerate() {
             let m = &self.models[axis];
-            let base = IdentificationChunk {
+            let mut base = IdentificationChunk {
                 header,
                 iteration,
                 axis: axis as u32,
                 total: list.len() as u32,
-                model_tau_s: m.tau_s,
-                model_zeta: m.zeta,
-                model_delay_s: m.delay_s,
-                model_ci: m.ci,
-                model_points: m.points,
                 ..IdentificationChunk::default()
             };
+            set_chunk_fit(&mut base, m);
             let mut first = 0;
             loop {
                 let part = &list[first..list.len().min(first + IDENTIFICATION_CHUNK)];
@@ -114,6 +110,26 @@ impl IdentificationState {
         }
         out
     }
+}
+
+/// The axis's fit a chunk carries (`model_*`).
+pub fn chunk_fit(c: &IdentificationChunk) -> FittedAxis {
+    FittedAxis {
+        tau_s: c.model_tau_s,
+        zeta: c.model_zeta,
+        delay_s: c.model_delay_s,
+        ci: c.model_ci,
+        points: c.model_points,
+    }
+}
+
+/// Writes the axis's fit `m` into a chunk's `model_*` fields.
+pub fn set_chunk_fit(c: &mut IdentificationChunk, m: &FittedAxis) {
+    c.model_tau_s = m.tau_s;
+    c.model_zeta = m.zeta;
+    c.model_delay_s = m.delay_s;
+    c.model_ci = m.ci;
+    c.model_points = m.points;
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -158,13 +174,7 @@ impl ChunkAssembler {
         let slot = &mut self.partial[axis];
         if c.first == 0 {
             *slot = Some(Partial {
-                model: FittedAxis {
-                    tau_s: c.model_tau_s,
-                    zeta: c.model_zeta,
-                    delay_s: c.model_delay_s,
-                    ci: c.model_ci,
-                    points: c.model_points,
-                },
+                model: chunk_fit(c),
                 total: c.total as usize,
                 // Not preallocated: `total` comes from the wire.
                 estimates: Vec::new(),
